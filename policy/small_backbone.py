@@ -1,14 +1,33 @@
 """A small cognition backbone for CPU and simulation: same data flow as CogACT, about 1/500 of its size.
 
     image (any H x W) --square crop, 224 Lanczos (deploy framing)--> resize S (bilinear) --> ImageNet normalize
-        --CNN: 4 stride-2 residual stages (GroupNorm, SiLU)--> (B, (S/16)^2, D) patch tokens
+        --CNN: 4 stride-2 residual stages (GroupNorm, SiLU), each FiLM-modulated by the instruction-->
+        (B, (S/16)^2, D) patch tokens
     instruction --lowercase words, CRC32 hash into `text_buckets` rows--> (B, <= max_words, D) word tokens
     [cognition token, patch tokens + pos, word tokens + pos] --pre-LN transformer (padding masked)-->
         LayerNorm(output at the cognition token) = cognition feature (B, 1, D)
     cognition --ActionModel (DiT, DDIM 10 steps, CFG 1.5)--> normalized (B, 16, 7) --q01/q99--> actions
 
 Like CogACT, the cognition feature is one token that attended to both the image and the instruction, and the DiT
-is conditioned on it alone. Weights are random until trained (`loss()` gives the diffusion training objective
+is conditioned on it alone.
+
+Instruction FiLM (`film_words` > 0; feature-wise linear modulation, Perez et al. 2018, as RT-1 and BC-Z condition
+their image encoders on language): the first `film_words` word slots, each a `film_dim` embedding (zero for absent
+words), are concatenated in order -> MLP -> per stage (gamma, beta) over its channels, and the stage's output becomes
+``x * (1 + gamma) + beta``. The slots keep word order, so "the red block on the blue plate" and "the blue block on
+the red plate" modulate differently. The last layer starts at zero (every stage the identity at step 0). Why it is
+there: trained without it on 387 demonstrations, the cognition token learned to ignore the instruction (cosine
+0.999 between the features of one image under three different instructions) and the DiT sampled the average
+task. Files written before this option load with `film_words = 0`, as they were trained.
+
+Spatial-softmax keypoints (`keypoints`; Levine et al. 2016, "End-to-end training of deep visuomotor policies"):
+each channel c of the last feature map F_c (h x w) gives the expected image coordinates under softmax(F_c),
+``(sum_ij softmax(F_c)_ij x_j, sum_ij softmax(F_c)_ij y_i)`` with x, y in [-1, 1]; the 2C numbers, projected to D,
+are added to the cognition token before fusion. Attention starts uniform, and a uniform average of patch tokens
+carries no position (the average of the position embeddings is a constant): without this the feature knows what
+is in the image but not where, which is what a reaching action needs first.
+
+Weights are random until trained (`loss()` gives the diffusion training objective
 end-to-end); saved to and loaded from one file (`save_small_policy` / `load_small_policy`, `--small-model FILE`).
 """
 
@@ -69,12 +88,17 @@ class SmallPolicyConfig:
     action_num_heads: int | None = 4
     cfg_scale: float = 1.5
     ddim_steps: int = 10
+    film_words: int = 12  # instruction FiLM of the CNN stages over the first N words (0: off)
+    film_dim: int = 32
+    keypoints: bool = True  # spatial-softmax keypoints of the last feature map added to the cognition token
     extra: dict[str, Any] = field(default_factory=dict)
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> "SmallPolicyConfig":
         d = dict(d)
         d["cnn_channels"] = tuple(d["cnn_channels"])
+        d.setdefault("film_words", 0)  # files from before these options were trained without them
+        d.setdefault("keypoints", False)
         return SmallPolicyConfig(**d)
 
 
@@ -106,6 +130,45 @@ class ResidualStage(nn.Module):
         return self.act(self.norm2(self.conv2(y)) + self.shortcut(x))
 
 
+class InstructionFiLM(nn.Module):
+    """Word ids (B, W) -> per CNN stage (gamma, beta), each (B, C, 1, 1); see the module docstring."""
+
+    def __init__(self, cfg: "SmallPolicyConfig") -> None:
+        super().__init__()
+        self.words = cfg.film_words
+        self.channels = tuple(cfg.cnn_channels)
+        self.embed = nn.Embedding(cfg.text_buckets + 1, cfg.film_dim, padding_idx=0)
+        hidden = 2 * cfg.width
+        self.mlp = nn.Sequential(nn.Linear(cfg.film_words * cfg.film_dim, hidden), nn.SiLU(),
+                                 nn.Linear(hidden, 2 * sum(self.channels)))
+        nn.init.zeros_(self.mlp[-1].weight)
+        nn.init.zeros_(self.mlp[-1].bias)
+
+    def forward(self, word_ids: Tensor) -> list[tuple[Tensor, Tensor]]:
+        ids = word_ids[:, : self.words]
+        if ids.shape[1] < self.words:
+            ids = nn.functional.pad(ids, (0, self.words - ids.shape[1]))
+        params = self.mlp(self.embed(ids).flatten(1))
+        out, start = [], 0
+        for c in self.channels:
+            gamma = params[:, start:start + c, None, None]
+            beta = params[:, start + c:start + 2 * c, None, None]
+            out.append((gamma, beta))
+            start += 2 * c
+        return out
+
+
+def spatial_softmax_keypoints(features: Tensor) -> Tensor:
+    """(B, C, h, w) -> (B, 2C): per channel the softmax-weighted mean (x, y), each in [-1, 1]."""
+    b, c, h, w = features.shape
+    weights = torch.softmax(features.float().flatten(2), dim=-1).view(b, c, h, w)
+    xs = torch.linspace(-1.0, 1.0, w, device=features.device)
+    ys = torch.linspace(-1.0, 1.0, h, device=features.device)
+    x = (weights.sum(2) * xs).sum(-1)
+    y = (weights.sum(3) * ys).sum(-1)
+    return torch.cat([x, y], dim=1)
+
+
 class SmallCognitionBackbone(nn.Module):
     """(pixels (B, 3, S, S), word ids (B, W), word mask (B, W)) -> cognition (B, 1, D)."""
 
@@ -113,6 +176,8 @@ class SmallCognitionBackbone(nn.Module):
         super().__init__()
         chans = (3,) + tuple(cfg.cnn_channels)
         self.cnn = nn.Sequential(*[ResidualStage(a, b) for a, b in zip(chans[:-1], chans[1:])])
+        self.film = InstructionFiLM(cfg) if cfg.film_words > 0 else None
+        self.keypoint_proj = nn.Linear(2 * chans[-1], cfg.width) if cfg.keypoints else None
         self.patch_proj = nn.Linear(chans[-1], cfg.width)
         grid = cfg.image_size // 2 ** len(cfg.cnn_channels)
         self.image_pos = nn.Parameter(0.02 * torch.randn(grid * grid, cfg.width))
@@ -126,9 +191,18 @@ class SmallCognitionBackbone(nn.Module):
 
     def forward(self, pixels: Tensor, word_ids: Tensor, word_mask: Tensor) -> Tensor:
         b = pixels.shape[0]
-        patches = self.patch_proj(self.cnn(pixels).flatten(2).transpose(1, 2)) + self.image_pos
+        x = pixels
+        if self.film is None:
+            x = self.cnn(x)
+        else:
+            for stage, (gamma, beta) in zip(self.cnn, self.film(word_ids)):
+                x = stage(x) * (1.0 + gamma) + beta
+        patches = self.patch_proj(x.flatten(2).transpose(1, 2)) + self.image_pos
         words = self.word_embed(word_ids) + self.word_pos[: word_ids.shape[1]]
-        tokens = torch.cat([self.cognition_token.expand(b, -1, -1), patches, words], dim=1)
+        cognition = self.cognition_token.expand(b, -1, -1)
+        if self.keypoint_proj is not None:
+            cognition = cognition + self.keypoint_proj(spatial_softmax_keypoints(x).to(patches.dtype)).unsqueeze(1)
+        tokens = torch.cat([cognition, patches, words], dim=1)
         keep = torch.cat([torch.ones(b, 1 + patches.shape[1], dtype=torch.bool, device=pixels.device), word_mask], 1)
         out = self.fusion(tokens, src_key_padding_mask=~keep)
         return self.norm(out[:, :1])
@@ -151,6 +225,9 @@ class SmallPolicy(ChunkPredictor, nn.Module):
         self.action_frame: str | None = None
         self.cfg_scale = cfg.cfg_scale
         self.ddim_steps = cfg.ddim_steps
+        # inference precision of the backbone (policy/inference_precision.py): bfloat16 runs its forward under
+        # autocast; the cognition feature handed on is float32 either way
+        self.backbone_dtype = torch.float32
         self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -185,7 +262,10 @@ class SmallPolicy(ChunkPredictor, nn.Module):
     @torch.inference_mode()
     def cognition(self, images: Sequence[Any], instructions: Sequence[str]) -> Tensor:
         """(B, 1, width) float32 cognition features."""
-        return self.cognition_features(images, instructions)
+        if self.backbone_dtype == torch.float32:
+            return self.cognition_features(images, instructions)
+        with torch.autocast(self.device.type, dtype=self.backbone_dtype):
+            return self.cognition_features(images, instructions).float()
 
     def loss(self, images: Sequence[Any], instructions: Sequence[str], actions: Tensor,
              repeated_diffusion_steps: int = 4) -> Tensor:

@@ -37,6 +37,7 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
+from torch import nn
 
 from policy.action_model import ActionModel
 from policy.cpu_precision import PRECISIONS, resolve_precision, training_context
@@ -84,6 +85,11 @@ class TrainConfig:
     frame_cache: bool = True  # small model; False: decode and resize the batch's images every step (the old path)
     weights_dtype: str = "float32"  # small model file: "bfloat16" halves it (policy.small_backbone.save_small_policy)
     augment_shift_px: int = 0  # small model: shift each training frame by up to this many pixels (policy/random_shift.py)
+    # Auxiliary chunk regression: loss += w * MSE(Linear(cognition), normalized chunk). The diffusion loss alone
+    # gives the cognition feature a weak, noisy gradient (the DiT first learns the average chunk); a regression
+    # head on the same feature asks it directly where this observation and instruction lead. Training only: the
+    # head is not part of the saved model, inference is CogACT's DiT alone. 0: off.
+    aux_chunk_weight: float = 0.0
 
     def validate(self) -> None:
         for name in ("steps", "batch_size", "repeated_diffusion_steps"):
@@ -95,6 +101,8 @@ class TrainConfig:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
+        if not (0.0 <= self.aux_chunk_weight < float("inf")):
+            raise ValueError(f"aux_chunk_weight must be a finite number >= 0, got {self.aux_chunk_weight}")
         if not 0 <= self.augment_shift_px <= 32:
             raise ValueError(f"augment_shift_px must be in 0 .. 32, got {self.augment_shift_px}")
 
@@ -330,6 +338,13 @@ class TrainingRun:
         if vla is not None and config.full_finetune:
             vla.train()
             params = [p for p in vla.parameters() if p.requires_grad]
+        self.aux_head: nn.Linear | None = None
+        self.aux_losses: list[float] = []
+        if config.aux_chunk_weight > 0:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(config.seed + 2)
+                self.aux_head = nn.Linear(token_size, config.chunk_length * model.in_channels).to(device)
+            params = params + list(self.aux_head.parameters())
         self.params = params
         self.optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
         self.stats_path = write_statistics(out, self.key, self.stats[self.key])
@@ -345,8 +360,15 @@ class TrainingRun:
             cognition = self.cognition_of(indices, pairs)
             loss = self.model.loss(actions.to(self.device), cognition, config.repeated_diffusion_steps,
                                    generator=self.generator)
+            total = loss
+            if self.aux_head is not None:
+                target = actions.to(self.device, torch.float32)
+                predicted = self.aux_head(cognition.float().flatten(1)).view_as(target)
+                aux = torch.nn.functional.mse_loss(predicted, target)
+                total = loss + config.aux_chunk_weight * aux
+                self.aux_losses.append(float(aux.detach()))
         self.optimizer.zero_grad(set_to_none=True)
-        loss.float().backward()
+        total.float().backward()
         if config.max_grad_norm > 0:
             torch.nn.utils.clip_grad_norm_(self.params, config.max_grad_norm)
         self.optimizer.step()

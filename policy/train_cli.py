@@ -48,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights-dtype", default="float32", choices=["float32", "bfloat16"],
                    help="with --small-model: the saved model's weights (bfloat16: half the file, loaded as float32)")
     p.add_argument("--freeze-backbone", action="store_true", help="with --small-model: train the DiT alone")
+    p.add_argument("--aux-chunk-weight", type=float, default=0.0, metavar="W",
+                   help="add W x MSE of a linear chunk regression from the cognition feature (training only; "
+                        "policy/train.py TrainConfig.aux_chunk_weight)")
     p.add_argument("--precision", default="auto", choices=["auto", "bf16", "fp32"],
                    help="auto: bf16 autocast where the CPU has AMX / AVX512-BF16, else fp32")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: every usable CPU)")
@@ -97,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         device=args.device,
         full_finetune=args.full_finetune or (args.small_model is not None and not args.freeze_backbone),
         precision=args.precision, threads=args.threads, progress=not args.no_progress, max_cache_mb=args.max_cache_mb,
-        augment_shift_px=args.augment_shift, weights_dtype=args.weights_dtype,
+        augment_shift_px=args.augment_shift, weights_dtype=args.weights_dtype, aux_chunk_weight=args.aux_chunk_weight,
     )
     vla = None
     try:

@@ -86,7 +86,8 @@ def test_bf16_autocast_trains_too_and_differs_from_fp32_only_by_rounding(tmp_pat
                  vla=build_small_policy(seed=0, statistics={}, config=TINY))
     policy = build_small_policy(seed=0, statistics={}, config=TINY)
     seen = []
-    policy.backbone.cnn.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
+    for stage in policy.backbone.cnn:
+        stage.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
     bf16 = train(_config(tmp_path, "b", precision="bf16", steps=3, max_cache_mb=0), vla=policy)
     assert bf16.extra["precision"] == "bf16" and bf16.extra["frame_cache"]["memory_mapped"]
     assert seen and all(d == torch.bfloat16 for d in seen)  # the convolutions ran in bf16
@@ -173,3 +174,26 @@ def test_training_reads_several_episode_folders_as_one_dataset_and_saves_bf16_we
         assert torch.equal(p, policy.state_dict()[name].to(torch.bfloat16).float()), name
     assert (tmp_path / "run" / "intermediate" / "step-000001" / "small_policy.pt").is_file()
     assert result.extra["frame_cache"]["frames"] == 2 * 10 + 6
+
+
+def test_the_auxiliary_chunk_regression_trains_the_backbone_and_stays_out_of_the_saved_model(tmp_path):
+    _episodes(tmp_path / "ep")
+    plain_policy = build_small_policy(seed=0, statistics={}, config=TINY)
+    plain = train(_config(tmp_path, "plain", precision="fp32", steps=3), vla=plain_policy)
+    aux_policy = build_small_policy(seed=0, statistics={}, config=TINY)
+    from policy.train import TrainingRun
+    run = TrainingRun(_config(tmp_path, "aux", precision="fp32", steps=3, aux_chunk_weight=1.0), vla=aux_policy)
+    for _ in range(3):
+        run.step()
+    result = run.finish()
+    assert len(run.aux_losses) == 3 and all(np.isfinite(run.aux_losses))
+    # the diffusion losses are what the curve records, so runs with and without the head compare
+    assert result.losses[0] == pytest.approx(plain.losses[0])
+    moved = [k for k, v in aux_policy.backbone.state_dict().items()
+             if not torch.equal(v, plain_policy.backbone.state_dict()[k])]
+    assert moved  # the head's gradient reached the backbone
+    saved = load_small_policy(result.extra["model"])
+    assert set(saved.state_dict()) == set(plain_policy.state_dict())  # no head in the file
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="aux_chunk_weight"):
+            _config(tmp_path, "bad", aux_chunk_weight=bad).validate()
