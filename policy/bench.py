@@ -8,6 +8,7 @@ moves less with other load than wall time does; with OpenMP spinning it over-cou
 of the small CPU policy (image + instruction -> unnormalized chunk), split into cognition and action parts.
 
     cogact-bench policy [--models DiT-S,DiT-B,DiT-L] [--repeats 15] [--threads N] [--device cpu|cuda]
+                        [--precision bf16]     (a second table: bf16 against fp32, policy/bench_precision.py)
 """
 
 from __future__ import annotations
@@ -148,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--small-model", type=Path, default=None,
                    help="time this small_policy.pt (default: the shipped policy/weights/cogact_small_sim.pt when "
                         "present, else a random initialisation of the same architecture)")
+    p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="fp32",
+                   help="bf16 / auto: also time the reduced-precision sampler against the same-run fp32 one "
+                        "(policy/bench_precision.py)")
     p.add_argument("--json", type=Path, default=None, help="also write the results here")
     return p
 
@@ -221,6 +225,12 @@ def main(argv: list[str] | None = None) -> int:
     if cpu:
         print("release = the reference release's sampler as measured on the project's 2-core machine (quoted, not run "
               "here); floor = fp32 Linear weights x DDIM steps / read bandwidth: every step streams all weights")
+    if args.precision != "fp32":
+        from policy.bench_precision import print_precision_rows
+
+        small_file = None if args.no_small else (args.small_model or (
+            SHIPPED_SMALL_MODEL if SHIPPED_SMALL_MODEL.is_file() else None))
+        print_precision_rows(args, device, results, small_file)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

@@ -54,6 +54,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="--checkpoint: local LLaMA-2 tokenizer folder (released CogACT checkpoints ship none)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (1 keeps latency steady when the runtime shares the CPU)")
+    p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="fp32",
+                   help="inference precision of the action module and the small backbone "
+                        "(policy/inference_precision.py; auto: bf16 where the device computes it natively)")
     p.add_argument("--action-frame", choices=("camera", "base", "ee"), default=None)
     p.add_argument("--cfg-scale", type=float, default=None, metavar="S")
     p.add_argument("--ddim-steps", type=int, default=None, metavar="N")
@@ -121,6 +124,11 @@ def load_policy(args: argparse.Namespace):  # -> Policy
         from policy.vla.checkpoint import load_cogact
 
         policy = load_cogact(args.checkpoint, tokenizer_path=args.tokenizer, device=device)
+    if args.precision != "fp32":
+        from policy.inference_precision import apply_inference_precision
+
+        print(f"cogact-serve: precision {args.precision}: {apply_inference_precision(policy, args.precision)}",
+              file=sys.stderr, flush=True)
     # --cfg-scale / --ddim-steps: the defaults for requests that carry no sampler options
     for key, value in cli_sampler(args).items():
         setattr(policy, key, value)
@@ -143,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.scripted and (args.cfg_scale is not None or args.ddim_steps is not None):
         print("cogact-serve: --cfg-scale / --ddim-steps set a diffusion model's sampler; --scripted samples nothing",
               file=sys.stderr)
+        return 2
+    if args.scripted and args.precision != "fp32":
+        print("cogact-serve: --precision sets a model's arithmetic; --scripted computes no model", file=sys.stderr)
         return 2
     try:
         cli_sampler(args)

@@ -163,6 +163,7 @@ def make_policy_client(loaded: LoadedConfig, cfg: RobotConfig, zenoh_session, si
         if not pol.checkpoint:
             raise LaunchError(f"{loaded.path}: policy.source 'small_model' needs policy.checkpoint (the small model file)")
         model = preloaded if preloaded is not None else load_small_policy(str(loaded.resolve(pol.checkpoint)))
+        _apply_precision(model, pol.precision)
         return InProcessPolicyClient(model, unnorm_key=unnorm, timeout=pol.request_timeout_s, sampler=sampler)
     if pol.source == "checkpoint":
         from policy.vla.checkpoint import load_cogact
@@ -170,8 +171,19 @@ def make_policy_client(loaded: LoadedConfig, cfg: RobotConfig, zenoh_session, si
         if not pol.checkpoint:
             raise LaunchError(f"{loaded.path}: policy.source 'checkpoint' needs policy.checkpoint (a released checkpoint folder)")
         model = preloaded if preloaded is not None else load_cogact(str(loaded.resolve(pol.checkpoint)))
+        _apply_precision(model, pol.precision)
         return InProcessPolicyClient(model, unnorm_key=unnorm, timeout=pol.request_timeout_s, sampler=sampler)
     raise LaunchError(f"unknown policy.source {pol.source!r}")
+
+
+def _apply_precision(model, precision: str) -> None:
+    """policy.precision: fp32 leaves the model as loaded; bf16 / auto as policy/inference_precision.py says."""
+    if precision == "fp32":
+        return
+    from policy.inference_precision import apply_inference_precision
+
+    note = apply_inference_precision(model, precision)
+    print(f"cogact-run: policy.precision {precision}: {note}", file=sys.stderr, flush=True)
 
 
 def sim_task_checker(zenoh_session, sim) -> Callable[[], tuple[bool, str]]:

@@ -6,6 +6,7 @@ State dict keys are `net.*`, exactly the released checkpoint's `model["action_mo
 
 from __future__ import annotations
 
+import copy
 import math
 
 import torch
@@ -70,8 +71,28 @@ class ActionModel(nn.Module):
             past_action_window_size=past_action_window_size,
         )
         self.diffusion = GaussianDiffusion(diffusion_steps)
-        self._samplers: dict[int, FastDDIMSampler] = {}
+        self._samplers: dict[tuple[int, torch.dtype], FastDDIMSampler] = {}
         self.sample_in_inference_mode = True  # False: sample under no_grad only
+        # sampling precision (policy/inference_precision.py): float32, or a bfloat16 copy of the DiT made from the
+        # float32 weights and remade when they change; training and loss() always use self.net
+        self.compute_dtype = torch.float32
+        self._reduced_net: tuple[tuple, DiT] | None = None
+
+    def set_compute_dtype(self, dtype: torch.dtype) -> None:
+        if dtype not in (torch.float32, torch.bfloat16):
+            raise ValueError(f"compute dtype must be torch.float32 or torch.bfloat16, got {dtype}")
+        self.compute_dtype = dtype
+        if dtype == torch.float32:
+            self._reduced_net = None
+
+    def _sampling_net(self) -> DiT:
+        if self.compute_dtype == torch.float32:
+            return self.net
+        key = tuple((p.data_ptr(), p._version) for p in self.net.parameters())
+        if self._reduced_net is None or self._reduced_net[0] != key:
+            self._samplers = {k: v for k, v in self._samplers.items() if k[1] == torch.float32}
+            self._reduced_net = (key, copy.deepcopy(self.net).to(self.compute_dtype).eval())
+        return self._reduced_net[1]
 
     @property
     def chunk_length(self) -> int:
@@ -122,9 +143,10 @@ class ActionModel(nn.Module):
         expected = (cognition.shape[0], self.chunk_length, self.in_channels)
         if tuple(noise.shape) != expected:
             raise ValueError(f"noise must be {expected}, got {tuple(noise.shape)}")
-        sampler = self._samplers.get(ddim_steps)
-        if sampler is None:
-            sampler = self._samplers[ddim_steps] = FastDDIMSampler(self.net, self.diffusion, ddim_steps)
+        net = self._sampling_net()
+        sampler = self._samplers.get((ddim_steps, self.compute_dtype))
+        if sampler is None or sampler.net is not net:
+            sampler = self._samplers[(ddim_steps, self.compute_dtype)] = FastDDIMSampler(net, self.diffusion, ddim_steps)
         sampler.inference_mode = self.sample_in_inference_mode
         return sampler.sample(cognition, noise.to(cognition.device), cfg_scale).clone()
 

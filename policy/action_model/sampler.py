@@ -168,7 +168,7 @@ class FastDDIMSampler:
         h_rows = h.view(n * tokens, hidden)
         qkv_first = torch.empty(n, tokens, 3 * hidden, dtype=dtype, device=device)
         emb = torch.empty(b * length, hidden, dtype=dtype, device=device)
-        x = noise.to(dtype).clone()
+        x = noise.float().clone()  # the DDIM state stays float32 whatever the network computes in
 
         def attend(qkv: Tensor, skip_condition_query: bool) -> Tensor:
             q, k, v = qkv.view(n, tokens, 3, heads, head_dim).permute(2, 0, 3, 1, 4).unbind(0)
@@ -178,7 +178,7 @@ class FastDDIMSampler:
             return out.transpose(1, 2).reshape(-1, hidden)
 
         for step in range(len(self.plan.timesteps)):
-            torch.addmm(prep.x_bias, x.view(b * length, channels), wx_t, out=emb)  # action tokens + pos
+            torch.addmm(prep.x_bias, x.view(b * length, channels).to(dtype), wx_t, out=emb)  # action tokens + pos
             emb3 = emb.view(b, length, hidden)
             h[:, 0] = cond_tokens[step]
             h[:b, 1:] = emb3
@@ -203,7 +203,7 @@ class FastDDIMSampler:
                     rows.add_(attn_out)
                 hidden_act = gelu_tanh_inplace(kern.fc1(F.layer_norm(rows, norm, eps=LN_EPS)))
                 rows.add_(kern.fc2(hidden_act))
-            eps = prep.final(F.layer_norm(rows, norm, eps=LN_EPS)).view(n, length, channels)
+            eps = prep.final(F.layer_norm(rows, norm, eps=LN_EPS)).view(n, length, channels).float()
             if guided:
                 cond_eps, uncond_eps = eps[:b], eps[b:]
                 eps = uncond_eps + cfg_scale * (cond_eps - uncond_eps)

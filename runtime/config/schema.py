@@ -241,6 +241,10 @@ class PolicyConfig(Strict):
     #: torch intra-op threads of an in-process model (small_model, checkpoint); None: torch's default (every core).
     #: On a machine the control loop and a simulator share, 1 keeps the model from spinning on every core.
     threads: int | None = Field(None, ge=1, le=256)
+    #: inference precision of an in-process model's action module and small backbone (policy/inference_precision.py):
+    #: fp32 (reference), bf16 (bfloat16 weights and activations, float32 DDIM state), auto (bf16 where the device
+    #: computes it natively)
+    precision: Literal["fp32", "bf16", "auto"] = "fp32"
     #: zenoh key prefix of the policy server
     key_prefix: str = "cogact"
     ensemble: EnsembleConfig = EnsembleConfig()

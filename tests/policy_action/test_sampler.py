@@ -142,7 +142,7 @@ def test_alternating_batch_sizes_and_guidance_reuse_prepared_kernels(tiny) -> No
         ref = reference_sample(tiny.net, cognition, noise, cfg_scale=scale)
         assert (out - ref).abs().max().item() < 1e-4
         sampler_outputs.append(out)
-    sampler = tiny._samplers[10]
+    sampler = tiny._samplers[(10, torch.float32)]
     assert len(sampler._prepared) <= sampler.MAX_PREPARED
     assert torch.equal(sampler_outputs[0], sampler_outputs[2])
 
