@@ -84,7 +84,7 @@ def _attempt(job: dict) -> dict:
     variation = SceneVariation.sample(job["seed"]) if job["randomize"] else SceneVariation.none()
     opts = SimTimeOptions(robot=job["robot"], instruction=job["instruction"], seed=job["seed"],
                           duration_s=job["max_seconds"], latency_s=job["latency_s"], policy=job["policy"],
-                          ensemble=job["ensemble"], width=job["size"], height=job["size"],
+                          ensemble=job["ensemble"], precision=job["precision"], width=job["size"], height=job["size"],
                           prepare_world=variation.apply)
     t0 = time.perf_counter()
     with SimTimeRun(opts) as run:
@@ -105,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", default=str(HELD_OUT_SEED), help="held-out scene seeds: START, A-B or a,b,c")
     p.add_argument("--policy", default=None,
                    help="small-model:FILE | scripted | checkpoint:DIR (default: the robot YAML's policy)")
+    p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default=None,
+                   help="override of the YAML's policy.precision (policy/inference_precision.py)")
     p.add_argument("--out", default=None, help="folder for eval.csv / eval.png / eval.json (default runs/eval-ROBOT)")
     add_episode_options(p)
     p.set_defaults(latency_ms=None)
@@ -116,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def measure_policy_latency(robot: str, policy: str | None, instruction: str, seed: int, size: int,
-                           threads: int) -> tuple[float, float | None]:
+                           threads: int, precision: str | None = None) -> tuple[float, float | None]:
     """(latency to simulate in s, measured median in s): the policy's own wall time
     per chunk on the first frame of one layout, as a worker computes it (`threads` torch threads), rounded up to
     1 ms (runtime/sim_time/latency.py: measure_latency). One number for the whole evaluation, so every episode is
@@ -130,7 +132,7 @@ def measure_policy_latency(robot: str, policy: str | None, instruction: str, see
     torch.set_num_threads(threads)
     try:
         opts = SimTimeOptions(robot=robot, instruction=instruction, seed=seed, latency_s=None, policy=policy,
-                              width=size, height=size)
+                              precision=precision, width=size, height=size)
         with SimTimeRun(opts) as run:
             run.build()
             return run.latency_s, run.measured_latency_s
@@ -182,16 +184,16 @@ def main(argv: list[str] | None = None) -> int:
     threads = max(1, len(os.sched_getaffinity(0)) // min(args.workers, n_jobs))  # torch threads per worker
     if args.latency_ms is None:
         latency_s, measured = measure_policy_latency(args.robot, args.policy, instructions[0], seeds[0],
-                                                     args.image_size, threads)
+                                                     args.image_size, threads, args.precision)
         args.latency_ms = latency_s * 1e3
         print(f"cogact-eval: simulated policy latency {args.latency_ms:.0f} ms (measured median "
               f"{(measured or 0.0) * 1e3:.1f} ms per chunk, {threads} torch threads)", file=sys.stderr)
     jobs = [{"instruction": ins, "ensemble": ens, "seed": seed, "robot": args.robot, "policy": args.policy,
              "max_seconds": args.max_seconds, "latency_s": args.latency_ms / 1e3, "size": args.image_size,
-             "randomize": not args.no_randomize,
+             "randomize": not args.no_randomize, "precision": args.precision,
              "threads": threads}
             for seed in seeds for ins in instructions for ens in ensembles]
-    policy_name = args.policy or f"{pol.source} (robot YAML)"
+    policy_name = (args.policy or f"{pol.source} (robot YAML)") + (f", {args.precision}" if args.precision else "")
     print(f"cogact-eval: {len(jobs)} episodes on {cfg.name}, policy {policy_name}: {len(instructions)} instructions x "
           f"{len(ensembles)} ensembles x {args.episodes} layouts (seeds {seeds[0]}..{seeds[-1]}), "
           f"{args.workers} processes -> {out}", file=sys.stderr)

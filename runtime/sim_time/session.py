@@ -95,6 +95,7 @@ class SimTimeOptions:
     latency_s: float | None = None  # simulated inference latency; None: measure the policy's own
     policy: str | None = None  # override: scripted | small-model:FILE | checkpoint:DIR | tcp/HOST:PORT
     ensemble: str | None = None  # override of policy.ensemble.kind: adaptive | temporal | chunking | none
+    precision: str | None = None  # override of policy.precision: fp32 | bf16 | auto
     width: int = DEFAULT_IMAGE[0]
     height: int = DEFAULT_IMAGE[1]
     status: bool = False  # live status line (simulated seconds)
@@ -147,6 +148,10 @@ class SimTimeRun:
             pol = base.policy
             base = base.model_copy(update={"policy": pol.model_copy(update={
                 "ensemble": pol.ensemble.model_copy(update={"kind": opts.ensemble})})})
+        if opts.precision is not None:
+            if opts.precision not in ("fp32", "bf16", "auto"):
+                raise LaunchError(f"precision {opts.precision!r}: expected one of fp32, bf16, auto")
+            base = base.model_copy(update={"policy": base.policy.model_copy(update={"precision": opts.precision})})
         if base.sim is None:
             raise LaunchError(f"{self.loaded.path}: simulated time needs a sim profile (a `sim:` section naming the "
                               "scene), e.g. --robot realman_sim or franka_sim")

@@ -64,6 +64,13 @@ def test_the_ensemble_kind_is_switched_per_run():
         SimTimeRun(SimTimeOptions(robot="realman_sim", ensemble="median"))
 
 
+def test_the_inference_precision_is_switched_per_run():
+    assert SimTimeRun(SimTimeOptions(robot="realman_sim", precision="bf16")).cfg.policy.precision == "bf16"
+    assert SimTimeRun(SimTimeOptions(robot="realman_sim")).cfg.policy.precision == "fp32"  # the YAML's
+    with pytest.raises(LaunchError, match="'half'"):
+        SimTimeRun(SimTimeOptions(robot="realman_sim", precision="half"))
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--ensembles", "adaptive,median"], "--ensembles"),
     (["--instructions", "put the gold block on the blue plate"], "gold"),
