@@ -4,6 +4,11 @@ Sampling one chunk runs every Linear of the DiT 10 times on the same small numbe
 batch 1 with CFG). Packing the weight once into MKL's internal GEMM layout removes the per-call repacking that a
 plain `F.linear` pays; the arithmetic is the same sgemm, so results equal `F.linear`'s (bit-identical in our
 measurements with torch 2.14 / MKL 2024.2; the tests allow float rounding). Used only for float32 on CPU when torch was built with MKL; otherwise it is plain `F.linear`.
+
+bfloat16 on CPU (policy/inference_precision.py): the weight is reordered once into oneDNN's blocked layout for that
+row count (`mkldnn._reorder_linear_weight`) and applied with `mkldnn._linear_pointwise`, which runs AMX-BF16 /
+AVX512-BF16 kernels where the CPU has them. Measured on the 2-core development VM for a 1536 x 384 weight and 34
+rows: 111 us packed against 141 us for `F.linear` in bf16 and 299 us for the packed fp32 sgemm.
 """
 
 from __future__ import annotations
@@ -11,6 +16,16 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+
+def onednn_bf16_packing_available(weight: Tensor) -> bool:
+    return (
+        weight.device.type == "cpu"
+        and weight.dtype == torch.bfloat16
+        and torch.backends.mkldnn.is_available()
+        and hasattr(torch.ops.mkldnn, "_reorder_linear_weight")
+        and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+    )
 
 
 def mkl_packing_available(weight: Tensor) -> bool:
@@ -31,10 +46,27 @@ class PackedLinear:
         self.bias = linear.bias.detach() if linear.bias is not None else None
         self.rows = rows
         self.packed = None
+        self.onednn = None
         if pack and mkl_packing_available(self.weight):
             self.packed = torch.ops.mkl._mkl_reorder_linear_weight(self.weight, rows)
+        elif pack and onednn_bf16_packing_available(self.weight):
+            self.onednn = torch.ops.mkldnn._reorder_linear_weight(self.weight, rows)
 
     def __call__(self, x: Tensor) -> Tensor:
         if self.packed is not None and x.dim() == 2 and x.shape[0] == self.rows and x.is_contiguous():
             return torch.ops.mkl._mkl_linear(x, self.packed, self.weight, self.bias, self.rows)
+        if self.onednn is not None and x.dim() == 2 and x.shape[0] == self.rows and x.is_contiguous() \
+                and x.dtype == torch.bfloat16:
+            return torch.ops.mkldnn._linear_pointwise(x, self.onednn, self.bias, "none", [], "")
         return F.linear(x, self.weight, self.bias)
+
+    @property
+    def fuses_gelu(self) -> bool:
+        return self.onednn is not None
+
+    def linear_gelu_tanh(self, x: Tensor) -> Tensor:
+        """GELU(tanh)(x W^T + b) in one oneDNN call (a post-op of the bf16 GEMM); only where `fuses_gelu`. Measured
+        as above for the 1536 x 384 MLP weight: 133 us fused against 215 us for the GEMM and a separate GELU."""
+        if self.onednn is None or x.dim() != 2 or x.shape[0] != self.rows or not x.is_contiguous():
+            raise ValueError("linear_gelu_tanh needs the packed bf16 weight and an input of the packed row count")
+        return torch.ops.mkldnn._linear_pointwise(x, self.onednn, self.bias, "gelu", [], "tanh")

@@ -17,7 +17,8 @@ only the work that depends on the current sample x_t:
   per step:
     * the 16 action tokens enter block 0 identical in the cond and uncond halves: their LN + qkv is computed
       once (B rows) and written into both halves;
-    * fused attention (torch.nn.functional.scaled_dot_product_attention); GELU(tanh) in place in its sigmoid form;
+    * fused attention (torch.nn.functional.scaled_dot_product_attention); GELU(tanh) in place in its sigmoid form
+      (in bf16 on CPU: fused into the MLP's first GEMM as a oneDNN post-op, packed_linear.py);
     * the last block computes queries, projection and MLP only for the 16 action tokens (the model drops the
       condition token's output);
     * guided eps = u + s (c - u), on iff s > 1.
@@ -201,7 +202,11 @@ class FastDDIMSampler:
                     rows = h[:, 1:].reshape(n * length, hidden) + attn_out
                 else:
                     rows.add_(attn_out)
-                hidden_act = gelu_tanh_inplace(kern.fc1(F.layer_norm(rows, norm, eps=LN_EPS)))
+                normed = F.layer_norm(rows, norm, eps=LN_EPS)
+                if kern.fc1.fuses_gelu and normed.shape[0] == kern.fc1.rows:
+                    hidden_act = kern.fc1.linear_gelu_tanh(normed)  # bf16: GELU as the GEMM's post-op
+                else:
+                    hidden_act = gelu_tanh_inplace(kern.fc1(normed))
                 rows.add_(kern.fc2(hidden_act))
             eps = prep.final(F.layer_norm(rows, norm, eps=LN_EPS)).view(n, length, channels).float()
             if guided:

@@ -143,3 +143,23 @@ def test_bench_policy_prints_the_bf16_rows_against_fp32(capsys, tmp_path):
     import json
     saved = json.loads((tmp_path / "r.json").read_text())["precision"]
     assert saved["resolved"] == "bf16" and saved["models"][0]["deviation_inputs"] == 8
+
+
+def test_the_packed_bf16_linear_equals_f_linear_and_fuses_gelu():
+    from policy.action_model.packed_linear import PackedLinear, onednn_bf16_packing_available
+
+    torch.manual_seed(0)
+    linear = torch.nn.Linear(64, 256).to(torch.bfloat16).requires_grad_(False)
+    if not onednn_bf16_packing_available(linear.weight):
+        pytest.skip("torch has no oneDNN bf16 linear packing here")
+    packed = PackedLinear(linear, rows=34)
+    x = torch.randn(34, 64).to(torch.bfloat16)
+    plain = torch.nn.functional.linear(x, linear.weight, linear.bias)
+    assert packed.fuses_gelu and torch.equal(packed(x), plain)
+    fused = packed.linear_gelu_tanh(x).float()
+    expected = torch.nn.functional.gelu(plain.float(), approximate="tanh")
+    assert float((fused - expected).abs().max()) <= 2 ** -7 * float(expected.abs().max())  # bf16 rounding
+    other_rows = torch.randn(5, 64).to(torch.bfloat16)
+    assert torch.equal(packed(other_rows), torch.nn.functional.linear(other_rows, linear.weight, linear.bias))
+    with pytest.raises(ValueError, match="row count"):
+        packed.linear_gelu_tanh(other_rows)
