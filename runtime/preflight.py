@@ -47,6 +47,9 @@ class Preflight:
 def preflight(loaded: LoadedConfig, args: Any) -> Preflight:
     """Check every input of a session; raise PreflightError on the first that cannot be used."""
     cfg = _apply_policy_override(loaded, getattr(args, "policy", None))
+    precision = getattr(args, "precision", None)
+    if precision is not None:  # --precision: argparse has checked the value
+        cfg = cfg.model_copy(update={"policy": cfg.policy.model_copy(update={"precision": precision})})
     _check_duration(getattr(args, "duration", None))
     _check_seed(getattr(args, "seed", None))
     instruction = _check_instruction(loaded, cfg, getattr(args, "instruction", None))

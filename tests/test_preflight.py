@@ -265,3 +265,18 @@ def test_cogact_serve_scripted_with_a_bad_robot_yaml_is_a_bad_configuration(tmp_
     code = serve_main(["--scripted", str(binary), "--listen", f"tcp/127.0.0.1:{free_tcp_port()}"])
     err = capsys.readouterr().err
     assert code == 2 and f"cogact-serve: {binary}: not a text file" in err and "Traceback" not in err
+
+
+def test_precision_on_the_command_line_overrides_the_yaml_and_a_bad_one_is_refused(capsys, nothing_may_start):
+    from types import SimpleNamespace
+
+    from runtime.config import load_robot_config
+
+    loaded = load_robot_config("realman_sim")
+    args = SimpleNamespace(policy="scripted", precision="bf16", duration=None, seed=None, instruction=None)
+    assert preflight(loaded, args).cfg.policy.precision == "bf16"
+    args.precision = None
+    assert preflight(loaded, args).cfg.policy.precision == loaded.config.policy.precision
+    with pytest.raises(SystemExit):
+        run_cli.main(["--robot", "realman_sim", "--precision", "half", "--no-status"])
+    assert "--precision" in capsys.readouterr().err

@@ -16,6 +16,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", default="franka_sim", help="shipped robot name (franka_sim, realman_sim, franka, realman) or a YAML path")
     p.add_argument("--instruction", default=None, help="task instruction (default: the YAML's policy.instruction)")
     p.add_argument("--policy", default=None, help="override policy source: scripted | small-model:FILE | checkpoint:DIR | tcp/HOST:PORT (remote cogact-serve)")
+    p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default=None,
+                   help="override policy.precision of an in-process model (policy/inference_precision.py)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until the task is done, or Ctrl-C; a sim profile's sim.episode_s)")
     p.add_argument("--record", default=None, help="write an episode log to this folder")
     p.add_argument("--seed", type=int, default=None, help="sim scene seed (sim profiles)")

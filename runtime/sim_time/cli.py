@@ -45,7 +45,8 @@ def run_sim_time(args) -> int:
     size = getattr(args, "image_size", None) or 224
     opts = SimTimeOptions(robot=args.robot, instruction=args.instruction, seed=args.seed,
                           duration_s=args.duration or 60.0, latency_s=None if latency is None else latency / 1e3,
-                          policy=args.policy, width=size, height=size, status=not args.no_status)
+                          policy=args.policy, precision=getattr(args, "precision", None), width=size, height=size,
+                          status=not args.no_status)
     try:
         run = SimTimeRun(opts)
         if args.record:
