@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
 
+import numpy as np
+
 Z95 = 1.959963984540054
 ALL = "all"
 
@@ -79,6 +81,26 @@ def format_table(cells: Sequence[Cell], instructions: Sequence[str], ensembles: 
         if n == ALL:
             lines.append("-" * len(lines[0]))
         lines.append(f"{n:<{w0}}  " + "  ".join(f"{texts[(n, e)]:<{w}}" for e in ensembles))
+    return "\n".join(lines)
+
+
+def format_progress(rows: Sequence[dict], instructions: Sequence[str], ensembles: Sequence[str]) -> str:
+    """Per instruction and ensemble: attempts that reached the object, grasped it (touched and lifted), and the
+    median closest approach of the TCP, in cm (rows carry runtime/sim_time/task_progress.py's summary)."""
+    head = f"{'instruction':<36} " + " ".join(f"{e + ': reach / grasp / closest':<34}" for e in ensembles)
+    lines = [head, "-" * len(head)]
+    for ins in list(instructions) + ["all"]:
+        cells = []
+        for e in ensembles:
+            mine = [r for r in rows if r["ensemble"] == e and (ins == "all" or r["instruction"] == ins)]
+            closest = [r["closest_cm"] for r in mine if r.get("closest_cm") is not None]
+            reached = sum(bool(r.get("reached")) for r in mine)
+            grasped = sum(bool(r.get("grasped")) for r in mine)
+            med = f"{float(np.median(closest)):.1f} cm" if closest else "-"
+            cells.append(f"{f'{reached}/{len(mine)} / {grasped}/{len(mine)} / {med}':<34}")
+        if ins == "all":
+            lines.append("-" * len(head))
+        lines.append(f"{ins[:36]:<36} " + " ".join(cells))
     return "\n".join(lines)
 
 

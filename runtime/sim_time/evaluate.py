@@ -92,7 +92,7 @@ def _attempt(job: dict) -> dict:
     return {"instruction": job["instruction"], "ensemble": job["ensemble"], "seed": job["seed"],
             "success": bool(res.outcome.task_success), "end": res.outcome.reason,
             "exit_code": int(res.outcome.code), "sim_s": round(res.sim_s, 3),
-            "wall_s": round(time.perf_counter() - t0, 2), "digest": res.digest[:16]}
+            "wall_s": round(time.perf_counter() - t0, 2), "digest": res.digest[:16], **res.progress}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from runtime.app import LaunchError, resolve_policy_override
     from runtime.config import ConfigError, load_robot_config
-    from runtime.sim_time.eval_report import format_table, tabulate, write_bar_chart, write_csv
+    from runtime.sim_time.eval_report import format_progress, format_table, tabulate, write_bar_chart, write_csv
 
     def fail(msg: str) -> int:
         print(f"cogact-eval: {msg}", file=sys.stderr)
@@ -222,6 +222,8 @@ def main(argv: list[str] | None = None) -> int:
         "attempts": rows}, indent=1))
     print(f"success on {title} (95 % Wilson intervals):")
     print(table)
+    print("how far the attempts got (runtime/sim_time/task_progress.py):")
+    print(format_progress(rows, instructions, ensembles))
     print(f"{sim_total:.0f} simulated s in {wall:.0f} s wall ({sim_total / wall:.1f}x real time)")
     report_faults(rows)
     png_path = write_bar_chart(cells, instructions, ensembles, out / "eval.png", title)  # last: the table is out

@@ -36,6 +36,7 @@ from runtime.session import ControlSession, SessionOutcome
 from runtime.sim_time.camera import SimTimeCamera, WorldStateHistory
 from runtime.sim_time.clock import SimClock
 from runtime.sim_time.latency import SimLatencyClient, measure_latency
+from runtime.sim_time.task_progress import TaskProgress
 from runtime.status_line import StatusPrinter
 
 # CogACT's input size. MuJoCo's field of view is vertical, so a square render is exactly the centre square of the
@@ -117,6 +118,7 @@ class SimTimeResult:
     digest: str  # sha256 of every joint command (q, dq, ddq, gripper) in order
     summary: str = ""
     extras: dict = field(default_factory=dict)
+    progress: dict = field(default_factory=dict)  # how far the attempt got (runtime/sim_time/task_progress.py)
 
     @property
     def speedup(self) -> float:
@@ -185,7 +187,7 @@ class SimTimeRun:
         self.clock = clock = SimClock()
         self.world = world = SimWorld(cfg.sim.scene, self.seed)
         self.closers.append(world.close)
-        parse_instruction(self.instruction, world.object_names)  # UnknownTaskError names the problem up front
+        task_spec = parse_instruction(self.instruction, world.object_names)  # UnknownTaskError names the problem up front
         believed = opts.prepare_world(world) if opts.prepare_world is not None else None
         self.t_base_cam_true = world.camera_pose_in_base()
         t_base_cam = self.t_base_cam_true if believed is None else np.asarray(believed, dtype=float)
@@ -196,8 +198,15 @@ class SimTimeRun:
         self.driver = driver = ClockedDriver(world, clock, 1.0 / cfg.rates.control_hz)
         driver.connect()
         clock.tick_hooks.append(driver.advance)
+        self.progress = progress = TaskProgress(world, task_spec)
+        history = self.history
+
+        def on_world_frame(t: float) -> None:
+            history.record(t)
+            progress.observe(t)
+
         self.camera = camera = SimTimeCamera(world, opts.width, opts.height, lambda: driver.t_state,
-                                             on_frame=self.history.record)
+                                             on_frame=on_world_frame)
         self.closers.append(camera.close)
 
         kin = ArmKinematics.from_model(cfg.robot.model, cfg.robot.tcp_frame)
@@ -263,7 +272,7 @@ class SimTimeRun:
         return SimTimeResult(
             outcome=outcome, instruction=self.instruction, seed=self.seed, latency_s=self.latency_s,
             measured_latency_s=self.measured_latency_s, sim_s=st.elapsed_s, wall_s=st.wall_s, ticks=st.ticks,
-            digest=command_digest(self.driver.commands),
+            digest=command_digest(self.driver.commands), progress=self.progress.summary(),
             summary=format_summary(outcome, self.parts.motion.events.events, self.parts.worker.status()))
 
     def close(self) -> None:

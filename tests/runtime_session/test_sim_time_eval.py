@@ -114,7 +114,62 @@ def test_a_small_scripted_evaluation_writes_table_csv_and_chart(tmp_path):
     for r in rows:
         done = [a for a in report["attempts"] if a["ensemble"] == r["ensemble"]]
         assert int(r["successes"]) == sum(a["success"] for a in done)
+    assert "how far the attempts got" in text
+    for a in report["attempts"]:  # the expert's attempts reach and lift the block on their way to success
+        if a["success"]:
+            assert a["reached"] and a["grasped"] and a["closest_cm"] <= 3.0 and a["lift_cm"] >= 2.0, a
+            assert a["to_target_cm"] < 10.0
     assert (out / "eval.png").read_bytes().startswith(b"\x89PNG\r\n\x1a\n")
+
+
+def test_task_progress_records_the_stages_of_an_attempt():
+    import threading
+
+    import numpy as np
+
+    from runtime.sim_time.eval_report import format_progress
+    from runtime.sim_time.task_progress import TaskProgress
+    from sim_mocks.tasks import Task
+
+    def pose(x, y, z):
+        m = np.eye(4)
+        m[:3, 3] = (x, y, z)
+        return m
+
+    class World:
+        lock = threading.Lock()
+        finger_bodies = ("left_finger", "right_finger")
+
+        def __init__(self):
+            self.tcp, self.block, self.contact = pose(0.3, 0.0, 0.3), pose(0.5, 0.1, 0.02), 0
+
+        def object_poses(self):
+            return {"red_block": self.block, "blue_plate": pose(0.5, -0.2, 0.0)}
+
+        def tcp_pose(self):
+            return self.tcp
+
+        def contacts_between(self, a, b):
+            return self.contact if a == "left_finger" and b == "red_block" else 0
+
+    world = World()
+    progress = TaskProgress(world, Task("put the red block on the blue plate", "block_on_plate", "red_block",
+                                        "blue_plate"))
+    assert progress.summary()["closest_cm"] is None  # nothing observed yet
+    progress.observe(0.0)
+    first = progress.summary()
+    assert not first["reached"] and not first["grasped"] and first["lift_cm"] == 0.0
+    world.tcp, world.contact = pose(0.5, 0.1, 0.03), 1  # at the block, a finger on it
+    progress.observe(0.2)
+    world.block = world.tcp = pose(0.5, -0.1, 0.10)  # carried 8 cm up and towards the plate
+    progress.observe(0.4)
+    s = progress.summary()
+    assert s["reached"] and s["touched"] and s["grasped"]
+    assert s["closest_cm"] == pytest.approx(0.0, abs=1e-6) and s["lift_cm"] == pytest.approx(8.0)
+    assert s["to_target_cm"] == pytest.approx(10.0)
+    rows = [{"instruction": "a", "ensemble": "adaptive", **s}, {"instruction": "a", "ensemble": "adaptive", **first}]
+    table = format_progress(rows, ["a"], ["adaptive"])
+    assert "1/2 / 1/2 / " in table and table.splitlines()[-1].startswith("all")
 
 
 def test_attempts_that_ended_by_a_fault_are_said_not_counted_as_task_failures(capsys):
