@@ -48,6 +48,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weights-dtype", default="float32", choices=["float32", "bfloat16"],
                    help="with --small-model: the saved model's weights (bfloat16: half the file, loaded as float32)")
     p.add_argument("--freeze-backbone", action="store_true", help="with --small-model: train the DiT alone")
+    p.add_argument("--film-words", type=int, default=None, metavar="N",
+                   help="with --small-model new: instruction FiLM of the CNN over the first N words (0: off; default "
+                        "12; policy/small_backbone.py)")
+    p.add_argument("--no-keypoints", action="store_true",
+                   help="with --small-model new: no spatial-softmax keypoints on the cognition token")
     p.add_argument("--aux-chunk-weight", type=float, default=0.0, metavar="W",
                    help="add W x MSE of a linear chunk regression from the cognition feature (training only; "
                         "policy/train.py TrainConfig.aux_chunk_weight)")
@@ -81,10 +86,16 @@ def _small_model(args: argparse.Namespace):
         size = 128 if args.image_size is None else args.image_size
         if not 16 <= size <= 512 or size % 16:
             raise ValueError(f"--image-size {size}: must be a multiple of 16 in 16 .. 512 (the CNN halves it 4 times)")
+        arch: dict = {"image_size": size, "keypoints": not args.no_keypoints}
+        if args.film_words is not None:
+            if not 0 <= args.film_words <= 32:
+                raise ValueError(f"--film-words {args.film_words}: must be in 0 .. 32")
+            arch["film_words"] = args.film_words
         # no placeholder statistics: the saved model carries the training data's only
-        return build_small_policy(seed=args.seed, statistics={}, config=SmallPolicyConfig(image_size=size))
-    if args.image_size is not None:
-        raise ValueError("--image-size applies to --small-model new only (a saved model keeps its own)")
+        return build_small_policy(seed=args.seed, statistics={}, config=SmallPolicyConfig(**arch))
+    if args.image_size is not None or args.film_words is not None or args.no_keypoints:
+        raise ValueError("--image-size, --film-words and --no-keypoints apply to --small-model new only "
+                         "(a saved model keeps its own architecture)")
     return load_small_policy(args.small_model, device=args.device)
 
 

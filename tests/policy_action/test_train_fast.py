@@ -120,7 +120,17 @@ def test_cli_trains_a_new_small_model_and_refuses_bad_sizes(tmp_path, capsys):
     assert rc == 0 and "samples/s" in out and "loss curve:" in out
     model = load_small_policy(tmp_path / "run" / "model" / "small_policy.pt")
     assert model.config.image_size == 32
+    assert model.config.film_words > 0 and model.config.keypoints  # a new model has both conditioning paths
     assert (tmp_path / "run" / "checkpoints" / "action_model.pt").is_file()
+    rc = train_main(["--episodes", str(tmp_path / "ep"), "--output", str(tmp_path / "plain"), "--small-model", "new",
+                     "--image-size", "32", "--steps", "1", "--batch-size", "4", "--repeats", "1", "--film-words", "0",
+                     "--no-keypoints", "--precision", "fp32", "--no-progress", "--threads", "1"])
+    plain = load_small_policy(tmp_path / "plain" / "model" / "small_policy.pt")
+    assert rc == 0 and plain.config.film_words == 0 and not plain.config.keypoints  # the shipped model's layout
+    capsys.readouterr()
+    rc = train_main(["--episodes", str(tmp_path / "ep"), "--output", str(tmp_path / "r4"), "--small-model",
+                     str(tmp_path / "plain" / "model" / "small_policy.pt"), "--film-words", "4"])
+    assert rc == 2 and "--film-words" in capsys.readouterr().err
     rc = train_main(["--episodes", str(tmp_path / "ep"), "--output", str(tmp_path / "r2"), "--small-model", "new",
                      "--image-size", "30"])
     assert rc == 2 and "--image-size 30" in capsys.readouterr().err
