@@ -44,7 +44,7 @@ def resolve_inference_precision(name: str, device: "torch.device | str" = "cpu")
 
 
 def apply_inference_precision(policy: Any, name: str) -> str:
-    """Set a policy's inference precision (an object with `action_model`, and for the small model `backbone`);
+    """Set a policy's inference precision (an object with `action_model`; the small model's backbone too);
     returns the resolved precision and the reason, for the log."""
     device = getattr(policy, "device", "cpu")
     resolved, why = resolve_inference_precision(name, device)
@@ -52,6 +52,6 @@ def apply_inference_precision(policy: Any, name: str) -> str:
     if action_model is None or not hasattr(action_model, "set_compute_dtype"):
         raise ValueError(f"{type(policy).__name__} has no action module whose precision can be set")
     action_model.set_compute_dtype(DTYPES[resolved])
-    if hasattr(policy, "backbone_dtype"):
-        policy.backbone_dtype = DTYPES[resolved]
+    if hasattr(policy, "set_backbone_dtype"):  # the small model; a released CogACT's backbone precision is
+        policy.set_backbone_dtype(DTYPES[resolved])  # load_cogact(backbone_dtype=...)'s, bf16 on a GPU already
     return f"{resolved} ({why})"

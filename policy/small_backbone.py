@@ -235,6 +235,11 @@ class SmallPolicy(ChunkPredictor, nn.Module):
     def device(self) -> torch.device:
         return self.pixel_mean.device
 
+    def set_backbone_dtype(self, dtype: torch.dtype) -> None:
+        if dtype not in (torch.float32, torch.bfloat16):
+            raise ValueError(f"backbone dtype must be torch.float32 or torch.bfloat16, got {dtype}")
+        self.backbone_dtype = dtype
+
     def preprocess(self, images: Sequence[Any]) -> Tensor:
         s = self.config.image_size
         arrays = [np.asarray(deploy_frame(im).resize((s, s), Image.BILINEAR), dtype=np.float32) for im in images]
