@@ -183,7 +183,7 @@ def _apply_precision(model, precision: str) -> None:
     from policy.inference_precision import apply_inference_precision
 
     note = apply_inference_precision(model, precision)
-    print(f"cogact-run: policy.precision {precision}: {note}", file=sys.stderr, flush=True)
+    print(f"policy.precision {precision}: {note}", file=sys.stderr, flush=True)
 
 
 def sim_task_checker(zenoh_session, sim) -> Callable[[], tuple[bool, str]]:

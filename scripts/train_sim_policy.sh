@@ -8,19 +8,20 @@
 #    instructions (every instruction the scenes understand except the two held-out block/plate pairs below),
 #    128 px images, lighting / camera-pose / hand-eye randomized per seed; only successful episodes are kept;
 # 2. cogact-train of the small model end to end on both arms' episodes (one dataset, one set of q01/q99
-#    statistics), bf16 autocast on AMX / AVX512-BF16, random-shift augmentation, weights saved in bfloat16;
+#    statistics), bf16 autocast on AMX / AVX512-BF16, random-shift augmentation, the auxiliary chunk regression,
+#    weights saved in bfloat16; two stages of STEPS steps (the second resumes from the first's saved model);
 # 3. the model copied to WORK_DIR/cogact_small_sim.pt (copy it over policy/weights/ to ship it).
 #
 # Held out of training entirely (the language-generalisation test of cogact-eval):
 #   "put the green block on the yellow plate", "put the yellow block on the blue plate".
-# Measured on the 2-core development VM: demonstrations ~25 min, training ~65 min (see the closing note of issue 11).
+# Measured on the 2-core development VM: demonstrations ~20 min, training 45 + 39 min (see the closing note of issue 11).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-runs/sim_policy}
 BIN=.venv/bin
 TRAIN="put the red block on the blue plate; put the red block on the yellow plate; put the green block on the blue plate; put the blue block on the blue plate; put the blue block on the yellow plate; put the yellow block on the yellow plate; stack the red cup into the green cup; stack the green cup into the red cup; put the red block in the basket; put the green block in the basket; put the blue block in the basket; put the yellow block in the basket"
 declare -A EPISODES=([franka_sim]=240 [realman_sim]=180)
-STEPS=${STEPS:-6000}
+STEPS=${STEPS:-5000}  # per stage
 
 for robot in franka_sim realman_sim; do
   if [ ! -f "$WORK/demos/$robot/demos.json" ]; then
@@ -30,10 +31,14 @@ for robot in franka_sim realman_sim; do
   fi
 done
 
-"$BIN/cogact-train" --episodes "$WORK/demos/franka_sim" "$WORK/demos/realman_sim" --output "$WORK/train" \
-  --small-model new --image-size 128 --dataset-name cogact_sim --steps "$STEPS" --batch-size 32 --lr 2e-4 \
-  --repeats 4 --augment-shift 6 --precision auto --weights-dtype bfloat16 --save-every 1000 --seed 0 \
-  --max-cache-mb 2048
+# stage 1: a new model (instruction FiLM + spatial-softmax keypoints, policy/small_backbone.py) with the auxiliary
+# chunk regression (policy/train.py), STEPS steps; stage 2: STEPS more from its saved model (a fresh AdamW, seed 1)
+COMMON=(--episodes "$WORK/demos/franka_sim" "$WORK/demos/realman_sim" --dataset-name cogact_sim --batch-size 32
+        --lr 2e-4 --repeats 4 --augment-shift 6 --precision auto --weights-dtype bfloat16 --aux-chunk-weight 1.0
+        --save-every 1000 --max-cache-mb 2048 --steps "$STEPS")
+"$BIN/cogact-train" "${COMMON[@]}" --output "$WORK/train_stage1" --small-model new --image-size 128 --seed 0
+"$BIN/cogact-train" "${COMMON[@]}" --output "$WORK/train" --small-model "$WORK/train_stage1/model/small_policy.pt" \
+  --seed 1
 
 cp "$WORK/train/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
 echo "model: $WORK/cogact_small_sim.pt ($(du -h "$WORK/cogact_small_sim.pt" | cut -f1)); loss curve: $WORK/train/loss_curve.png"
