@@ -16,14 +16,10 @@ import numpy as np
 import torch
 
 from policy.action_model import ActionModel
+from policy.bench import _percentiles as _ms
 from policy.inference_precision import DTYPES, resolve_inference_precision
 
 DEVIATION_INPUTS = 8
-
-
-def _ms(samples: list[float]) -> tuple[float, float]:
-    a = np.asarray(samples) * 1e3
-    return float(np.median(a)), float(np.percentile(a, 99))
 
 
 def _alternate(fp32: Callable[[], Any], reduced: Callable[[], Any], repeats: int, warmup: int,

@@ -18,24 +18,18 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 
+def _packing_available(weight: Tensor, dtype: torch.dtype, backend: bool, ops: object, names: tuple[str, str]) -> bool:
+    return weight.device.type == "cpu" and weight.dtype == dtype and backend and all(hasattr(ops, n) for n in names)
+
+
 def onednn_bf16_packing_available(weight: Tensor) -> bool:
-    return (
-        weight.device.type == "cpu"
-        and weight.dtype == torch.bfloat16
-        and torch.backends.mkldnn.is_available()
-        and hasattr(torch.ops.mkldnn, "_reorder_linear_weight")
-        and hasattr(torch.ops.mkldnn, "_linear_pointwise")
-    )
+    return _packing_available(weight, torch.bfloat16, torch.backends.mkldnn.is_available(), torch.ops.mkldnn,
+                              ("_reorder_linear_weight", "_linear_pointwise"))
 
 
 def mkl_packing_available(weight: Tensor) -> bool:
-    return (
-        weight.device.type == "cpu"
-        and weight.dtype == torch.float32
-        and torch.backends.mkl.is_available()
-        and hasattr(torch.ops.mkl, "_mkl_reorder_linear_weight")
-        and hasattr(torch.ops.mkl, "_mkl_linear")
-    )
+    return _packing_available(weight, torch.float32, torch.backends.mkl.is_available(), torch.ops.mkl,
+                              ("_mkl_reorder_linear_weight", "_mkl_linear"))
 
 
 class PackedLinear:
