@@ -38,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init", type=Path, default=None, help="start from this released-layout checkpoint's action_model")
     p.add_argument("--vla", type=Path, default=None, help="full CogACT checkpoint directory (computes cognition)")
     p.add_argument("--tokenizer", type=Path, default=None, help="tokenizer directory for --vla, if not inside it")
+    p.add_argument("--vision-weights", type=Path, default=None,
+                   help="--vla without vision_backbone weights: a local state dict of the vision towers")
     p.add_argument("--full-finetune", action="store_true", help="with --vla: train the backbone too")
     p.add_argument("--small-model", default=None, metavar="FILE|new",
                    help="train the small CPU model end to end: `new` (seeded random init) or a small_policy.pt")
@@ -122,7 +124,9 @@ def main(argv: list[str] | None = None) -> int:
         elif args.vla is not None:
             from policy.vla.checkpoint import load_cogact
 
-            vla = load_cogact(args.vla, tokenizer_path=args.tokenizer, device=args.device)
+            # as the reference: a checkpoint without a DiT (a VLM only) starts a new one to fine-tune
+            vla = load_cogact(args.vla, tokenizer_path=args.tokenizer, device=args.device,
+                              vision_weights=args.vision_weights, new_action_model=True)
         elif args.full_finetune:
             raise ValueError("--full-finetune needs --vla")
         result = train(config, vla=vla)

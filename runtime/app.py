@@ -170,7 +170,9 @@ def make_policy_client(loaded: LoadedConfig, cfg: RobotConfig, zenoh_session, si
 
         if not pol.checkpoint:
             raise LaunchError(f"{loaded.path}: policy.source 'checkpoint' needs policy.checkpoint (a released checkpoint folder)")
-        model = preloaded if preloaded is not None else load_cogact(str(loaded.resolve(pol.checkpoint)))
+        tokenizer = str(loaded.resolve(pol.tokenizer)) if pol.tokenizer else None
+        model = preloaded if preloaded is not None else load_cogact(str(loaded.resolve(pol.checkpoint)),
+                                                                    tokenizer_path=tokenizer)
         _apply_precision(model, pol.precision)
         return InProcessPolicyClient(model, unnorm_key=unnorm, timeout=pol.request_timeout_s, sampler=sampler)
     raise LaunchError(f"unknown policy.source {pol.source!r}")

@@ -134,7 +134,10 @@ def _load_policy(loaded: LoadedConfig, cfg: RobotConfig, override: str | None) -
         what = "the small model file" if pol.source == "small_model" else "a released CogACT checkpoint folder"
         raise PreflightError(f"{where}: policy.source {pol.source!r} needs a path to {what}")
     path = loaded.resolve(pol.checkpoint)  # a --policy path is already absolute (resolve_policy_override)
-    policy = _small_model(path, where) if pol.source == "small_model" else _checkpoint(path, where)
+    if pol.source == "small_model":
+        policy = _small_model(path, where)
+    else:
+        policy = _checkpoint(path, where, _tokenizer_dir(loaded, cfg))
     _check_unnorm_key(loaded, cfg, policy)
     from policy.transport.statistics_meta import statistics_block, statistics_meta
 
@@ -155,16 +158,29 @@ def _small_model(path: Path, where: str) -> Any:
         raise PreflightError(f"{where}: cannot load the small model: {e}") from None
 
 
-def _checkpoint(path: Path, where: str) -> Any:
+def _tokenizer_dir(loaded: LoadedConfig, cfg: RobotConfig) -> Path | None:
+    """policy.tokenizer resolved against the YAML's folder; a named folder that is not there is refused here."""
+    if not cfg.policy.tokenizer:
+        return None
+    path = loaded.resolve(cfg.policy.tokenizer)
+    if not path.is_dir():
+        from policy.vla.tokenizer_fit import where_to_get_tokenizer
+
+        raise PreflightError(f"{loaded.path}: policy.tokenizer: folder {path} not found; it should be "
+                             + where_to_get_tokenizer())
+    return path
+
+
+def _checkpoint(path: Path, where: str, tokenizer: Path | None = None) -> Any:
     if not path.is_dir():
         raise PreflightError(f"{where}: checkpoint folder {path} not found"
                              + (" (it is a file: small-model:FILE loads a small model file)" if path.is_file() else ""))
     from policy.vla.checkpoint import CheckpointError, load_cogact
 
     layout = ("config.json, dataset_statistics.json and checkpoints/<one>.pt as in the released CogACT "
-              "checkpoints, and the Llama-2 tokenizer files in tokenizer/")
+              "checkpoints, and the Llama-2 tokenizer files in tokenizer/ or policy.tokenizer)")
     try:
-        return load_cogact(path)
+        return load_cogact(path, tokenizer_path=tokenizer)
     except CheckpointError as e:
         raise PreflightError(f"{where}: not a usable CogACT checkpoint: {e} (expected {layout})") from None
     except (ValueError, OSError, KeyError, TypeError, RuntimeError) as e:

@@ -196,6 +196,27 @@ def test_a_checkpoint_folder_is_loaded_and_its_unnorm_key_checked(tmp_path, caps
     assert code == ExitCode.BAD_CONFIG and "expected exactly one *.pt file, found 0" in err
 
 
+def test_policy_tokenizer_names_the_released_checkpoints_missing_tokenizer(tmp_path, capsys, nothing_may_start,
+                                                                          tiny_checkpoint):
+    shipped_bare = shutil.copytree(tiny_checkpoint, tmp_path / "CogACT-Tiny")  # as released: no tokenizer inside
+    shutil.move(shipped_bare / "tokenizer", tmp_path / "llama_tokenizer")
+    code, err = run(capsys, "--robot", "franka_sim", "--policy", f"checkpoint:{shipped_bare}")
+    assert code == ExitCode.BAD_CONFIG and "no tokenizer found" in err and "policy.tokenizer" in err
+
+    class Args:
+        policy, instruction, duration, seed = None, None, None, None
+
+    path = variant(tmp_path, "franka_sim", policy__source="checkpoint", policy__checkpoint=str(shipped_bare),
+                   policy__unnorm_key="sim_a", policy__tokenizer="llama_tokenizer")
+    checked = preflight(load_robot_config(str(path)), Args)
+    assert type(checked.policy).__name__ == "CogACT" and checked.policy.tokenizer is not None
+
+    path = variant(tmp_path, "franka_sim", policy__source="checkpoint", policy__checkpoint=str(shipped_bare),
+                   policy__unnorm_key="sim_a", policy__tokenizer="not_here")
+    code, err = run(capsys, "--robot", str(path))
+    assert code == ExitCode.BAD_CONFIG and "policy.tokenizer: folder" in err and "not_here not found" in err
+
+
 # ------------------------------------------------------------------------------------------------ command line
 @pytest.mark.parametrize("argv, expected", [
     (["--duration", "nan"], "--duration nan: expected a finite number of seconds above 0"),

@@ -5,9 +5,15 @@ Layout (as the released CogACT-Small/Base/Large repositories):
     <dir>/dataset_statistics.json     {unnorm_key: {"action": {mean, std, max, min, q01, q99, mask}, ...}, ...}
     <dir>/checkpoints/<one>.pt        {"model": {"vision_backbone": {...}, "llm_backbone": {...},
                                                  "projector": {...}, "action_model": {...}[, "ema_diffusion": {...}]}}
-    <dir>/tokenizer/                  (optional here; else pass tokenizer_path: a local Llama-2-7b-hf tokenizer)
+    <dir>/tokenizer/                  (optional here; else pass tokenizer_path: a local Llama-2-7b-hf tokenizer,
+                                       checked to fit the LLM on load: policy/vla/tokenizer_fit.py)
 State-dict prefixes: vision_backbone: dino_featurizer.* / siglip_featurizer.*; llm_backbone: llm.model.* /
 llm.lm_head.*; projector: projector.{0,2,4}.*; action_model: net.*.
+
+Required and optional parts follow the reference loader (CogACT's `load_vla` / Prismatic's `from_pretrained`): it
+asserts `projector` and `llm_backbone`; `vision_backbone` is loaded when present (else the towers keep their
+pretrained timm weights, which here must come from a local file: `vision_weights=`); `action_model` is loaded when
+present (else the reference starts a new one, for fine-tuning: `new_action_model=True`; serving refuses).
 
 Loading builds the model on the meta device and assigns the checkpoint tensors (torch.load with mmap), so a 7B
 checkpoint is not copied into a second randomly initialised model first. A directory written by
@@ -18,6 +24,8 @@ tiny test models (whose base_vlm is not a released one) load back.
 from __future__ import annotations
 
 import json
+import logging
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -28,14 +36,17 @@ from policy.action_model.dit import ACTION_MODEL_CONFIGS
 from policy.normalization import load_statistics
 from policy.vla.config import KNOWN_BASE_VLMS, ActionModelSpec, VLAArchitecture
 from policy.vla.language import PromptTokenizer
-from policy.vla.model import CogACT
+from policy.vla.model import CogACT, build_action_model
+from policy.vla.tokenizer_fit import check_tokenizer_fits, where_to_get_tokenizer
 
 PARTS = ("vision_backbone", "llm_backbone", "projector", "action_model")
+REQUIRED_PARTS = ("llm_backbone", "projector")  # what the reference asserts; the others are optional there too
 EMA_PART = "ema_diffusion"
 ARCH_KEY = "cogact_robot"
 MAX_KEYS_LISTED = 8
 # Non-persistent buffers that some older transformers versions did write into state dicts; recomputed here.
 IGNORED_KEY_SUFFIXES = ("rotary_emb.inv_freq",)
+logger = logging.getLogger(__name__)
 
 
 class CheckpointError(ValueError):
@@ -76,10 +87,11 @@ def read_weights(path: Path) -> dict[str, dict[str, torch.Tensor]]:
         keys = sorted(blob) if isinstance(blob, dict) else type(blob).__name__
         raise CheckpointError(f"{path}: wrong layout, expected {{\"model\": {{...}}}} at the top, found {keys}")
     model = blob["model"]
-    missing = [p for p in PARTS if p not in model]
+    missing = [p for p in REQUIRED_PARTS if p not in model]
     if missing:
         raise CheckpointError(
-            f"{path}: wrong layout, checkpoint[\"model\"] lacks {missing} (has {sorted(model)}; needs {list(PARTS)})"
+            f"{path}: wrong layout, checkpoint[\"model\"] lacks {missing} (has {sorted(model)}; needs "
+            f"{list(REQUIRED_PARTS)}, and usually {[p for p in PARTS if p not in REQUIRED_PARTS]})"
         )
     for part, sd in model.items():
         if not isinstance(sd, dict) or not all(isinstance(v, torch.Tensor) for v in sd.values()):
@@ -101,8 +113,10 @@ def infer_action_model_type(action_sd: dict[str, torch.Tensor]) -> tuple[str | N
 
 
 def resolve_architecture(
-    config: dict[str, Any], action_sd: dict[str, torch.Tensor], action_model_type: str | None = None
+    config: dict[str, Any], action_sd: dict[str, torch.Tensor] | None, action_model_type: str | None = None
 ) -> VLAArchitecture:
+    """The architecture from config.json, with the DiT size read from the action_model weights (or, for a
+    checkpoint without them, from `action_model_type` / config.json's "action_model_type")."""
     base_vlm = config["vla"]["base_vlm"]
     block = config.get(ARCH_KEY)
     recorded = block.get("architecture") if isinstance(block, dict) else None
@@ -115,13 +129,18 @@ def resolve_architecture(
         arch = KNOWN_BASE_VLMS[base_vlm]
     else:
         raise CheckpointError(f"base_vlm {base_vlm!r} unknown; known: {', '.join(sorted(KNOWN_BASE_VLMS))}")
-    inferred, hidden, depth = infer_action_model_type(action_sd)
     requested = action_model_type or config["vla"].get("action_model_type")
+    if action_sd is None and recorded is None:
+        if not requested:
+            raise CheckpointError("the checkpoint has no action_model weights and config.json names no "
+                                  "action_model_type: pass action_model_type= (DiT-S, DiT-B or DiT-L)")
+        return replace(arch, action=ActionModelSpec(model_type=requested))
     if recorded is not None:
         if requested and requested != arch.action.model_type:
             raise CheckpointError(f"action_model_type {requested!r} requested, config.json records "
                                   f"{arch.action.model_type!r}")
         return arch
+    inferred, hidden, depth = infer_action_model_type(action_sd)
     if inferred is None:
         raise CheckpointError(f"action_model weights have {depth} blocks of width {hidden}: no DiT size matches "
                               f"(known: {', '.join(f'{k} {v.depth}x{v.hidden_size}' for k, v in ACTION_MODEL_CONFIGS.items())})")
@@ -139,8 +158,8 @@ def find_tokenizer(directory: Path, tokenizer_path: "str | Path | None") -> Path
         if (candidate / "tokenizer.json").is_file() or (candidate / "tokenizer.model").is_file():
             return candidate
     raise CheckpointError(
-        f"{directory}: no tokenizer found (looked in tokenizer/ and the directory itself); pass tokenizer_path= "
-        "a local copy of the Llama-2-7b-hf tokenizer files"
+        f"{directory}: no tokenizer found (looked in tokenizer/ and the directory itself); it needs "
+        + where_to_get_tokenizer() + " (in Python: tokenizer_path=)"
     )
 
 
@@ -188,8 +207,16 @@ def load_cogact(
     square_crop: bool = True,
     cfg_scale: float = 1.5,
     ddim_steps: int = 10,
+    vision_weights: "str | Path | None" = None,
+    new_action_model: bool = False,
 ) -> CogACT:
-    """A ready-to-run CogACT from a released (or save_checkpoint_dir) directory on local disk."""
+    """A ready-to-run CogACT from a released (or save_checkpoint_dir) directory on local disk.
+
+    `tokenizer_path`: a local LLaMA-2 tokenizer folder, when the checkpoint holds none (the released ones do not);
+    it must fit the LLM's embedding (tokenizer_fit.py). `vision_weights`: a local file with the vision towers' state
+    dict (dino_featurizer.* / siglip_featurizer.*), for a checkpoint saved without them. `new_action_model`: start a
+    freshly initialised DiT when the checkpoint has none (fine-tuning only; predictions from it are noise).
+    """
     directory = Path(path)
     if not directory.is_dir():
         raise CheckpointError(f"checkpoint directory not found: {directory}")
@@ -202,23 +229,76 @@ def load_cogact(
     except ValueError as exc:
         raise CheckpointError(str(exc)) from exc
     weights_path = find_weights_file(directory)
-    tokenizer = PromptTokenizer.from_directory(find_tokenizer(directory, tokenizer_path))
+    tokenizer_dir = find_tokenizer(directory, tokenizer_path)
+    tokenizer = PromptTokenizer.from_directory(tokenizer_dir)
     weights = read_weights(weights_path)
-    arch = resolve_architecture(config, weights["action_model"], action_model_type)
-    if use_ema and EMA_PART not in weights:
-        raise CheckpointError(f"{weights_path}: use_ema requested but the checkpoint has no {EMA_PART!r} weights")
+    arch = resolve_architecture(config, weights.get("action_model"), action_model_type)
+    try:
+        check_tokenizer_fits(len(tokenizer), tokenizer.pad_id, arch.llm, tokenizer_dir)
+    except ValueError as exc:
+        raise CheckpointError(str(exc)) from None
+    vision_state = _vision_state(weights, weights_path, vision_weights)
+    action_part = _action_part(weights, weights_path, use_ema, new_action_model)
     with torch.device("meta"):
         model = CogACT(arch, statistics=statistics, model_id=directory.name, center_crop=center_crop,
                        square_crop=square_crop, cfg_scale=cfg_scale, ddim_steps=ddim_steps)
-    assign_part(model.vision_backbone, weights["vision_backbone"], "vision_backbone")
+    assign_part(model.vision_backbone, vision_state, "vision_backbone")
     assign_part(model.llm_backbone, weights["llm_backbone"], "llm_backbone")
     assign_part(model.projector, weights["projector"], "projector")
-    assign_part(model.action_model, weights[EMA_PART if use_ema else "action_model"],
-                EMA_PART if use_ema else "action_model")
+    if action_part is None:
+        model.action_model = build_action_model(arch)  # on the CPU, outside the meta device: real initial weights
+        logger.warning("%s: no action_model weights; started a new DiT (%s) for fine-tuning", weights_path,
+                       arch.action.model_type)
+    else:
+        assign_part(model.action_model, weights[action_part], action_part)
     _materialize_buffers(model)
     model.set_tokenizer(tokenizer)
     model.eval()
     return model.set_precision(device, backbone_dtype)
+
+
+def _vision_state(weights: dict[str, dict[str, torch.Tensor]], weights_path: Path,
+                  vision_weights: "str | Path | None") -> dict[str, torch.Tensor]:
+    """The vision towers' state dict: the checkpoint's own, else the local `vision_weights` file."""
+    if "vision_backbone" in weights:
+        if vision_weights is not None:
+            raise CheckpointError(f"{weights_path} holds vision_backbone weights; vision_weights={vision_weights} "
+                                  "would replace them: pass one")
+        return weights["vision_backbone"]
+    if vision_weights is None:
+        raise CheckpointError(
+            f"{weights_path}: no vision_backbone weights (saved with a frozen vision backbone). The reference then "
+            "uses the timm-pretrained towers (vit_large_patch14_reg4_dinov2.lvd142m and "
+            "vit_so400m_patch14_siglip_224), which are not downloaded here: pass vision_weights= a local file with "
+            "their state dict (keys dino_featurizer.* and siglip_featurizer.*)")
+    path = Path(vision_weights)
+    if not path.is_file():
+        raise CheckpointError(f"vision_weights file not found: {path}")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except Exception as exc:
+        raise CheckpointError(f"{path}: cannot be read as a torch file ({type(exc).__name__}: {exc})") from exc
+    if isinstance(blob, dict) and isinstance(blob.get("model"), dict):  # a released-layout .pt: take its towers
+        blob = blob["model"].get("vision_backbone", blob["model"])
+    if not isinstance(blob, dict) or not all(isinstance(v, torch.Tensor) for v in blob.values()):
+        raise CheckpointError(f"{path}: expected a state dict of the vision towers")
+    return blob
+
+
+def _action_part(weights: dict[str, dict[str, torch.Tensor]], weights_path: Path, use_ema: bool,
+                 new_action_model: bool) -> str | None:
+    """Which part holds the DiT weights to load (None: the checkpoint has none and a new DiT is wanted)."""
+    if use_ema:
+        if EMA_PART not in weights:
+            raise CheckpointError(f"{weights_path}: use_ema requested but the checkpoint has no {EMA_PART!r} weights")
+        return EMA_PART
+    if "action_model" in weights:
+        return "action_model"
+    if not new_action_model:
+        raise CheckpointError(
+            f"{weights_path}: no action_model weights (a VLM-only checkpoint). The reference starts a new DiT then, "
+            "which is only useful for fine-tuning: cogact-train --vla does (new_action_model=True); serving refuses")
+    return None
 
 
 def save_checkpoint_dir(

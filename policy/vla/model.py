@@ -39,6 +39,16 @@ def default_backbone_dtype(device: "torch.device | str") -> torch.dtype:
     return torch.float32
 
 
+def build_action_model(arch: VLAArchitecture) -> ActionModel:
+    """The DiT action module of `arch`, freshly initialised, conditioned on the LLM's hidden size."""
+    a = arch.action
+    return ActionModel(
+        model_type=a.model_type, token_size=arch.llm.hidden_size, in_channels=a.in_channels,
+        future_action_window_size=a.future_action_window_size, past_action_window_size=a.past_action_window_size,
+        hidden_size=a.hidden_size, depth=a.depth, num_heads=a.num_heads,
+    )
+
+
 class CogACT(ChunkPredictor, nn.Module):
     """The full model. Submodule names match the checkpoint: vision_backbone, projector, llm_backbone, action_model."""
 
@@ -59,12 +69,7 @@ class CogACT(ChunkPredictor, nn.Module):
         self.vision_backbone = DinoSigLIPFeaturizer(arch.dino, arch.siglip)
         self.projector = FusedMLPProjector(arch.fused_vision_dim, arch.llm.hidden_size)
         self.llm_backbone = LlamaBackbone(arch.llm)
-        a = arch.action
-        self.action_model = ActionModel(
-            model_type=a.model_type, token_size=arch.llm.hidden_size, in_channels=a.in_channels,
-            future_action_window_size=a.future_action_window_size, past_action_window_size=a.past_action_window_size,
-            hidden_size=a.hidden_size, depth=a.depth, num_heads=a.num_heads,
-        )
+        self.action_model = build_action_model(arch)
         self.image_transform = DinoSigLIPTransform(arch.dino, arch.siglip)
         self.tokenizer: PromptTokenizer | None = None
         if tokenizer is not None:

@@ -231,6 +231,10 @@ class PolicyConfig(Strict):
     source: Literal["scripted", "small_model", "checkpoint", "remote"] = "scripted"
     endpoint: str = "tcp/127.0.0.1:7447"
     checkpoint: str = ""
+    #: source checkpoint: a local LLaMA-2 tokenizer folder (tokenizer.model / tokenizer.json of Llama-2-7b-hf),
+    #: relative to this file; the released CogACT folders ship none. "": the checkpoint's tokenizer/ folder.
+    #: Checked on load to fit the checkpoint's LLM (32000 + <PAD>, padded to 32064 rows).
+    tokenizer: str = ""
     instruction: str = ""
     unnorm_key: str = ""
     action_frame: Literal["camera", "base", "ee"] = "base"

@@ -151,7 +151,8 @@ def test_action_model_type_conflict(ck):
 
 def test_missing_tokenizer(ck):
     shutil.rmtree(ck / "tokenizer")
-    with pytest.raises(CheckpointError, match="no tokenizer found .* pass tokenizer_path="):
+    with pytest.raises(CheckpointError, match="no tokenizer found .*meta-llama/Llama-2-7b-hf .*tokenizer.model.*"
+                                              "cogact-serve --tokenizer DIR.*policy.tokenizer"):
         load_cogact(ck)
     with pytest.raises(FileNotFoundError, match="tokenizer directory not found"):
         load_cogact(ck, tokenizer_path=ck / "elsewhere")
@@ -202,3 +203,59 @@ def test_too_long_prompt_is_refused(tiny_model, image):
         tiny_model.predict_action(image, "zq " * 300, unnorm_key="bridge_orig")
     with pytest.raises(ValueError, match="more than 1000"):
         tiny_model.predict_action(image, "a" * 1001, unnorm_key="bridge_orig")
+
+
+def test_a_tokenizer_given_beside_the_checkpoint_loads_it(ck, tmp_path, image):
+    tokenizer = shutil.move(ck / "tokenizer", tmp_path / "llama_tokenizer")
+    model = load_cogact(ck, tokenizer_path=tokenizer)
+    assert np.isfinite(model.predict_action(image, "pick up the block", unnorm_key="bridge_orig")).all()
+
+
+def test_a_tokenizer_of_another_vocabulary_is_refused(ck, tmp_path):
+    from policy.vla.tiny_tokenizer import build_tiny_tokenizer
+
+    build_tiny_tokenizer(tmp_path / "smaller", vocab_size=200)  # 201 with <PAD> -> 256 rows; the checkpoint has 320
+    with pytest.raises(CheckpointError, match=r"does not fit this checkpoint: it has 201 tokens with <PAD> .*"
+                                              r"padded to 256 embedding rows; the checkpoint's LLM has 320 rows"):
+        load_cogact(ck, tokenizer_path=tmp_path / "smaller")
+    build_tiny_tokenizer(tmp_path / "near", vocab_size=260)  # same 320 rows, but <PAD> is id 260, not 263
+    with pytest.raises(CheckpointError, match=r"\(<PAD> id 260\), padded to 320 .* <PAD> id 263"):
+        load_cogact(ck, tokenizer_path=tmp_path / "near")
+
+
+def test_the_released_vocabulary_rule():
+    from policy.vla.config import FULL_7B
+    from policy.vla.tokenizer_fit import check_tokenizer_fits, padded_vocabulary
+
+    assert padded_vocabulary(32001) == 32064 == FULL_7B.llm.vocab_size
+    check_tokenizer_fits(32001, 32000, FULL_7B.llm, "llama2")  # LLaMA-2's 32000 + <PAD>: fits
+    with pytest.raises(ValueError, match="<PAD> id 0"):
+        check_tokenizer_fits(32001, 0, FULL_7B.llm, "other")  # same size, pad elsewhere: another tokenizer
+    with pytest.raises(ValueError, match="padded to 32128 embedding rows"):
+        check_tokenizer_fits(32065, 32064, FULL_7B.llm, "bigger")
+
+
+def test_vision_backbone_is_optional_given_local_tower_weights(tiny_model, ck, tmp_path, image):
+    towers = tmp_path / "towers.pt"
+    torch.save(tiny_model.vision_backbone.state_dict(), towers)
+    _rewrite(ck, lambda blob: blob["model"].pop("vision_backbone"))
+    with pytest.raises(CheckpointError, match="no vision_backbone weights .*timm-pretrained.*pass vision_weights="):
+        load_cogact(ck)
+    with pytest.raises(CheckpointError, match="vision_weights file not found"):
+        load_cogact(ck, vision_weights=tmp_path / "nope.pt")
+    model = load_cogact(ck, vision_weights=towers)
+    torch.manual_seed(0)
+    got = model.predict_action(image, "pick up the block", unnorm_key="bridge_orig")
+    torch.manual_seed(0)
+    want = tiny_model.predict_action(image, "pick up the block", unnorm_key="bridge_orig")
+    np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_action_model_is_optional_for_fine_tuning_only(ck):
+    _rewrite(ck, lambda blob: blob["model"].pop("action_model"))
+    with pytest.raises(CheckpointError, match="no action_model weights .*serving refuses"):
+        load_cogact(ck)
+    model = load_cogact(ck, new_action_model=True)
+    params = list(model.action_model.parameters())
+    assert params and all(not p.is_meta and torch.isfinite(p).all() for p in params)
+    assert model.action_model.net.final_layer.linear.weight.abs().sum() == 0  # the DiT's own initialisation
