@@ -77,6 +77,7 @@ class WizardOptions:
     control_hz: float | None = None  # default: the YAML's rates.control_hz
     overwrite: bool = False  # --force: replace a better calibration / write a bad one
     min_samples: int = 6
+    progress: bool = False  # a progress bar over the poses (tqdm, on stderr): rate and time left
 
 
 class CalibrationWizard:
@@ -120,6 +121,7 @@ class CalibrationWizard:
         self.samples: list[Sample] = []
         self.skipped: list[str] = []
         self.images: list[np.ndarray] = []
+        self._bar = None  # the pose progress bar while an unattended run is under way
 
     # --------------------------------------------------------------------------------------------- detection
     def _detector(self, intr: CameraIntrinsics) -> BoardDetector:
@@ -287,6 +289,18 @@ class CalibrationWizard:
         self.motion.begin(state)
 
     def _run_unattended(self, T0: np.ndarray, state) -> None:
+        from tqdm import tqdm
+
+        # the start pose is sample 1, taken already; messages go through self.say (the CLI's uses tqdm.write)
+        with tqdm(total=self.opt.n_poses, initial=1, desc="hand-eye poses", unit="pose", dynamic_ncols=True,
+                  disable=not self.opt.progress) as bar:
+            self._bar = bar
+            try:
+                self._visit_all(T0, state)
+            finally:
+                self._bar = None
+
+    def _visit_all(self, T0: np.ndarray, state) -> None:
         self.start_motion(state)
         n = self.opt.n_poses
         ws = self.cfg.limits.workspace
@@ -320,8 +334,12 @@ class CalibrationWizard:
             msg = f"sample {index}/{total} ({label}): pose skipped: {why}"
             self.skipped.append(msg)
             self.say(msg)
-            return
-        self._capture_and_detect(label, index, total)
+        else:
+            self._capture_and_detect(label, index, total)
+        if self._bar is not None:
+            usable = sum(1 for s in self.samples if s.detection is not None and s.detection.ok)
+            self._bar.set_postfix(usable=usable, skipped=len(self.skipped), refresh=False)
+            self._bar.update(1)
 
     def _run_manual(self) -> None:
         if self.input is None:

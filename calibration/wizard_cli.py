@@ -47,6 +47,7 @@ def _parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--robot", required=True, help="shipped robot name or path to a robot YAML")
     ap.add_argument("--manual", action="store_true", help="jog / free-drive the arm yourself, Enter per sample")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar over the poses")
     ap.add_argument("--poses", type=int, default=None, help="number of poses (default: calibration.poses)")
     ap.add_argument("--out", default=None, help="calibration file to write (default: calibration.file)")
     ap.add_argument("--force", action="store_true",
@@ -63,7 +64,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _say(msg: str) -> None:
-    print(msg, flush=True)
+    from tqdm import tqdm
+
+    tqdm.write(msg)  # above the pose progress bar while it is shown; a plain line otherwise
+    sys.stdout.flush()
 
 
 def _log(msg: str) -> None:
@@ -156,7 +160,7 @@ def _calibrate(loaded, cfg, args, out: Path, sim_board: BoardSpec, stack: ExitSt
     from runtime.status_line import StatusPrinter
 
     options = WizardOptions(n_poses=args.poses or cfg.calibration.poses, settle_s=cfg.calibration.settle_s,
-                            manual=args.manual, overwrite=args.force)
+                            manual=args.manual, overwrite=args.force, progress=not args.no_progress)
     latch = None if args.manual else open_estop(cfg, loaded.resolve, args.estop_listen, stack, _log)  # first
     sim = None
     if cfg.sim is not None:

@@ -7,6 +7,7 @@ started in the background (SIGINT ignored). Exit codes: calibration/wizard_cli.p
 from __future__ import annotations
 
 import os
+import re
 import signal
 import time
 
@@ -67,6 +68,8 @@ def test_calibration_through_the_simulator_recovers_the_scene_camera(tmp_path, r
     _no_traceback(text)
     assert f"driver {driver} connected" in text  # the vendor protocol, to the simulator's process
     assert f"sample {poses}/{poses}" in text and "session ended: calibration done" in text
+    # the progress bar over the poses (tqdm on stderr): count, rate and time left
+    assert re.search(rf"hand-eye poses: +\d+%\|.*\| *\d+/{poses} \[[0-9:]+<[0-9:]+, *[0-9.]+(s/pose|pose/s)", text), text
     cal = load_calibration(out)
     dt, dr = pose_error(cal.T_base_cam, camera_in_base())
     assert dt < 2e-3 and np.rad2deg(dr) < 0.2, (dt, np.rad2deg(dr), text[-3000:])
@@ -75,8 +78,6 @@ def test_calibration_through_the_simulator_recovers_the_scene_camera(tmp_path, r
 
 
 def _final_speed(text: str) -> float:
-    import re
-
     m = re.search(r"the arm stopped \(joint speeds now <= ([0-9.]+) rad/s\)", text)
     assert m, text
     return float(m.group(1))
