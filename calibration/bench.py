@@ -7,6 +7,10 @@ corners are projected with cv2.projectPoints, noised, and solved with the full p
 -> report). Image noise is Gaussian on every corner (px); joint noise is Gaussian on every measured joint (rad)
 before FK, as an encoder error would be. Each cell: median and p90 over seeds of |t_err| (mm) and angle (deg), and
 the median of the report's predicted 1-sigma (Jacobian of the refinement; it sees image noise, not joint noise).
+
+Baseline, on the same samples in the same run: OpenCV's `cv2.calibrateHandEye` with Tsai-Lenz (what most hand-eye
+scripts call, closed form only); each row gives its median error and the ratio baseline / ours (above 1: ours is
+more accurate).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import numpy as np
 from calibration.board import BoardSpec
 from calibration.compute import CalibrationError, compute_calibration
 from calibration.poses import board_visible, generate_poses
+from calibration.solvers import closed_form_solutions, mount_poses
 from calibration.reach import solve_ik_dls
 from calibration.synthetic import SyntheticSetup, synthetic_samples
 from calibration.transforms import make_T, pose_error
@@ -56,8 +61,19 @@ def bench_setup(model: str = "rm75b"):
 SOLVE_TIMES: list[float] = []  # seconds per compute_calibration call (closed form + refinement + report)
 
 
+BASELINE_METHOD = "TSAI"
+
+
+def baseline_solution(samples) -> np.ndarray | None:
+    """T_base_cam from OpenCV's Tsai-Lenz closed form on the samples' FK poses and PnP board poses (None: failed)."""
+    usable = [s for s in samples if s.detection.ok]
+    P = mount_poses([s.T_base_tcp for s in usable], "eye_to_hand")
+    return closed_form_solutions(P, [s.detection.T_cam_board for s in usable]).get(BASELINE_METHOD)
+
+
 def run_case(kin, q_home, T_home, setup, n_poses, image_noise, joint_noise, seed) -> tuple[float, ...] | None:
-    """(error mm, error deg, predicted 1-sigma mm, predicted 1-sigma deg) of one calibration, None if it failed."""
+    """(error mm, error deg, predicted 1-sigma mm, predicted 1-sigma deg, baseline mm, baseline deg) of one
+    calibration, None if it failed."""
     rng = np.random.default_rng(seed)
     corners = setup.spec.corner_points()
     accept = lambda T: board_visible(T, setup.X, setup.Y, corners, setup.K, setup.image_size)  # noqa: E731
@@ -80,7 +96,14 @@ def run_case(kin, q_home, T_home, setup, n_poses, image_noise, joint_noise, seed
         return None
     SOLVE_TIMES.append(time.perf_counter() - t0)
     dt, dr = pose_error(out.X, setup.X)
-    return dt * 1e3, float(np.rad2deg(dr)), out.report.uncertainty_mm, out.report.uncertainty_deg
+    X_base = baseline_solution(samples)
+    bt, br = (float("nan"), float("nan")) if X_base is None else pose_error(X_base, setup.X)
+    return (dt * 1e3, float(np.rad2deg(dr)), out.report.uncertainty_mm, out.report.uncertainty_deg, bt * 1e3,
+            float(np.rad2deg(br)))
+
+
+def _ratio(baseline: float, ours: float) -> str:
+    return f"x{baseline / ours:.1f}" if ours > 1e-6 else "  -"  # both exact without noise: no ratio
 
 
 def _row(label: str, results: list[tuple[float, ...] | None]) -> str:
@@ -88,10 +111,13 @@ def _row(label: str, results: list[tuple[float, ...] | None]) -> str:
     fails = sum(r is None for r in results)
     if len(ok) == 0:
         return f"  {label:<18} all {len(results)} runs failed"
-    t, r, st, sr = ok[:, 0], ok[:, 1], ok[:, 2], ok[:, 3]
+    t, r, st, sr, bt, br = (ok[:, i] for i in range(6))
+    bt_med, br_med = float(np.nanmedian(bt)), float(np.nanmedian(br))
     return (f"  {label:<12} t_err median {np.median(t):5.2f} mm  p90 {np.percentile(t, 90):5.2f} mm   "
             f"rot median {np.median(r):5.3f} deg  p90 {np.percentile(r, 90):5.3f} deg   "
-            f"predicted 1-sigma {np.median(st):5.2f} mm {np.median(sr):5.3f} deg"
+            f"predicted 1-sigma {np.median(st):5.2f} mm {np.median(sr):5.3f} deg   "
+            f"| OpenCV {BASELINE_METHOD} {bt_med:6.2f} mm {br_med:5.3f} deg = {_ratio(bt_med, np.median(t))} / "
+            f"{_ratio(br_med, np.median(r))} our error"
             + (f"   ({fails} failed)" if fails else ""))
 
 

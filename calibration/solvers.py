@@ -84,7 +84,8 @@ def _split(Ts: Sequence[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]
     return [np.ascontiguousarray(T[:3, :3]) for T in Ts], [np.ascontiguousarray(T[:3, 3].reshape(3, 1)) for T in Ts]
 
 
-def _candidates(P: list[np.ndarray], B: list[np.ndarray]) -> dict[str, np.ndarray]:
+def closed_form_solutions(P: list[np.ndarray], B: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """X from each OpenCV method that succeeds, by method name (TSAI, PARK, ..., SHAH, LI)."""
     # a method that gives up logs an error line from C++; the failure is handled here (the method is left out)
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
@@ -128,7 +129,7 @@ def solve_all(P: Sequence[np.ndarray], B: Sequence[np.ndarray]) -> list[HandEyeS
         raise HandEyeError(f"{len(P)} samples: hand-eye calibration needs at least {MIN_SAMPLES} (use 12-20)")
     length = float(np.median([np.linalg.norm(b[:3, 3]) for b in B]))
     sols = []
-    for name, X in _candidates(P, B).items():
+    for name, X in closed_form_solutions(P, B).items():
         Y = board_in_mount(P, B, X)
         rt, rr = consistency(P, B, X, Y)
         sols.append(HandEyeSolution(name, X, Y, rt, rr, float(np.median(rt) + length * np.median(rr))))

@@ -10,6 +10,8 @@ trajectory (joints 1 and 4: q0 + A sin(2 pi f t)) at `--hz`, then a series of sm
   controller's lag: franky-sim's PD with kv / kp = 0.1 s, much softer than a real FR3);
 - latency: after a step target is commanded, the robot time until the robot state's q_d moves toward it
   (command -> state reflects it), median / p99 (ms); and until the measured q moves 1 mrad;
+- baseline: the same absolute-deadline loop at `--hz` with no driver (drivers/bench_loop.py), first, in the same
+  run; each mode's jitter is also given as a ratio to the baseline's;
 - rtf: simulated robot time / wall time during the run (franky-sim is a Python 1 kHz loop; below 1 on a loaded host).
 
 The trajectory and the latencies run on the robot's clock (RobotState.time), so a simulator slower than real time
@@ -26,6 +28,8 @@ import time
 
 import numpy as np
 
+from drivers.base import DriverError
+from drivers.bench_loop import baseline_loop
 from runtime.config.schema import FrankyDriver
 from runtime.contracts import JointCommand
 from runtime.vendor_limits import FR3
@@ -133,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if not 100 <= args.hz <= 1000:
         p.error(f"--hz must be in [100, 1000], got {args.hz}")
+    if args.seconds <= 1.0:
+        p.error(f"--seconds must be above 1 (the first second ramps the sine in), got {args.seconds}")
+    code = 0
 
     sim = None
     host = args.host
@@ -146,19 +153,29 @@ def main(argv: list[str] | None = None) -> int:
               f"(A={args.amplitude} rad, f={args.freq} Hz on joints 1 and 4), rdf={args.rdf}, {args.steps} steps")
         print(f"{'mode':15s} {'period ms med/p99':>19s} {'jitter ms':>9s} {'call ms med/p99':>19s} "
               f"{'lag_cmd rad':>15s} {'err_meas rad':>15s} {'lat q_d ms':>19s} {'lat q ms':>19s} {'rtf':>5s}")
+        base = baseline_loop(1.0 / args.hz, max(2, int(args.seconds * args.hz)))
+        base_jitter = (np.percentile(base, 99) - np.median(base)) * 1e3
+        print(f"{'baseline loop':15s} {_ms(base):>19s} {base_jitter:9.3f}   (the same deadline loop, no driver)")
         for mode in args.modes.split(","):
-            r = run_mode(host, mode.strip(), args.hz, args.seconds, args.amplitude, args.freq, args.steps, args.rdf)
+            try:
+                r = run_mode(host, mode.strip(), args.hz, args.seconds, args.amplitude, args.freq, args.steps,
+                             args.rdf)
+            except DriverError as e:  # one mode refused by franky's planner: say so, measure the others
+                print(f"{mode.strip():15s} failed: {e}")
+                code = 1
+                continue
             per = np.asarray(r["periods"])
             jitter = (np.percentile(per, 99) - np.median(per)) * 1e3
             lat_d = _ms(r["lat_d"]) if r["lat_d"] else "    n/a"
             lat_q = _ms(r["lat_q"]) if r["lat_q"] else "    n/a"
             print(f"{r['mode']:15s} {_ms(per):>19s} {jitter:9.3f} {_ms(r['calls']):>19s} {_rad(r['lag']):>15s} "
                   f"{_rad(r['err']):>15s} {lat_d:>19s} {lat_q:>19s} {r['rtf']:5.2f}"
+                  f"  jitter x{jitter / max(base_jitter, 1e-6):.1f} baseline"
                   + (f"  ({r['errors']} controller errors)" if r["errors"] else ""))
     finally:
         if sim is not None:
             sim.stop()
-    return 0
+    return code
 
 
 if __name__ == "__main__":

@@ -17,15 +17,11 @@ import time
 
 import numpy as np
 
+from drivers.bench_loop import baseline_loop, wait_until
 from drivers.realman.driver import RealmanDriver
 from drivers.realman.smooth_stream import smooth_offsets
 from runtime.contracts import JointCommand
 from sim_mocks.realman_controller.launch import start_mock_controller
-
-
-def _wait(due: float) -> None:
-    while (left := due - time.perf_counter()) > 0:
-        time.sleep(left if left > 0.0015 else 0)
 
 
 def _ms(label: str, samples_s, baseline: float | None = None) -> float:
@@ -36,15 +32,6 @@ def _ms(label: str, samples_s, baseline: float | None = None) -> float:
         text += f"   p99 x{p99 / baseline:.2f} vs baseline"
     print(text)
     return p99
-
-
-def baseline_loop(period: float, n: int) -> np.ndarray:
-    t0 = time.perf_counter()
-    stamps = []
-    for k in range(n):
-        _wait(t0 + k * period)
-        stamps.append(time.perf_counter())
-    return np.diff(stamps)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
             n_push0 = len(push.arrivals)
             t0 = time.perf_counter()
             for k in range(n + 1):
-                _wait(t0 + k * period)
+                wait_until(t0 + k * period)
                 a = time.perf_counter()
                 st = drv.read_state()
                 b = time.perf_counter()

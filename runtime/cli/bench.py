@@ -1,12 +1,16 @@
 """`cogact-bench SUITE [options]`: benchmark commands that print medians, p99 and ratios against a baseline.
 
-Each suite lives next to the code it measures and exposes `main(argv) -> int`.
+Each suite lives next to the code it measures and exposes `main(argv) -> int`; each prints its figures beside a
+baseline measured in the same run, with the ratio. The machine's load is printed before and after every suite
+(runtime/bench_machine.py).
 """
 
 from __future__ import annotations
 
 import importlib
 import sys
+
+from runtime.bench_machine import machine_line
 
 SUITES: dict[str, tuple[str, str]] = {
     "control": ("runtime.bench_control", "motion core per-stage timing and loop deadline misses"),
@@ -43,7 +47,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"cogact-bench {name}: not built yet ({module_name})", file=sys.stderr)
             return 3
         raise
-    return int(module.main(rest) or 0)
+    print(machine_line(f"before cogact-bench {name}"), flush=True)
+    try:
+        return int(module.main(rest) or 0)
+    finally:
+        print(machine_line(f"after cogact-bench {name}"), flush=True)
 
 
 if __name__ == "__main__":
