@@ -1,4 +1,5 @@
-"""`cogact-serve`: serve a policy over zenoh (policy/transport/server.py) until Ctrl-C / SIGTERM.
+"""`cogact-serve`: serve a policy over zenoh (policy/transport/server.py) until Ctrl-C / SIGTERM, and with
+--openpi-listen also over openpi's websocket protocol (policy/transport/openpi_server.py).
 
     cogact-serve --checkpoint DIR         a released CogACT checkpoint directory (GPU box)
     cogact-serve --small-model FILE       the small CPU policy (policy/small_backbone.py)
@@ -9,7 +10,9 @@ options:
                           TLS (tls/... with --tls-config setting enable_mtls: true) unless --allow-unauthenticated
                           (docs/transport.md, "Access control").
     --allow-unauthenticated  accept a network endpoint that anyone who reaches it can query (plain TCP, or TLS
-                          without client certificates); refused without this flag
+                          without client certificates, or any --openpi-listen network address); refused without it
+    --openpi-listen HOST:PORT  also serve openpi-client robots at ws://HOST:PORT (beside the zenoh endpoint);
+                          a loopback host (127.0.0.1, localhost, [::1]) unless --allow-unauthenticated
     --connect ENDPOINT    also connect out (repeatable), e.g. to the sim process that publishes the sim state
     --key-prefix P        zenoh key prefix (default cogact): P/infer and P/meta
     --tls-config FILE     YAML with zenoh's TLS settings (keys of runtime.config.schema.TlsConfig)
@@ -45,6 +48,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     src.add_argument("--scripted", metavar="ROBOT", help="robot YAML name or path of a sim profile")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--openpi-listen", default=None, metavar="HOST:PORT",
+                   help="also serve openpi-client robots over openpi's websocket + msgpack protocol")
     p.add_argument("--key-prefix", default="cogact")
     p.add_argument("--tls-config", metavar="FILE")
     p.add_argument("--allow-unauthenticated", action="store_true",
@@ -107,6 +112,19 @@ def check_listen_access(listen: list[str], tls: dict[str, Any] | None, allow_una
                 warnings.append(f"{ep} beside mutual TLS: processes on this machine can query the model there "
                                 f"without a client certificate")
     return warnings
+
+
+def openpi_address(args: argparse.Namespace) -> tuple[str, int] | None:
+    """--openpi-listen as (host, port), None without it; ValueError for a bad one or a network address that is not
+    allowed (the warnings of an allowed one are printed)."""
+    if args.openpi_listen is None:
+        return None
+    from policy.transport.openpi_server import check_openpi_exposure, parse_host_port
+
+    host, port = parse_host_port(args.openpi_listen)
+    for warning in check_openpi_exposure(host, port, args.allow_unauthenticated, "--allow-unauthenticated"):
+        print(f"cogact-serve: warning: {warning}", file=sys.stderr)
+    return host, port
 
 
 def load_policy(args: argparse.Namespace):  # -> Policy
@@ -176,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for warning in check_listen_access(listen, tls, args.allow_unauthenticated):
             print(f"cogact-serve: warning: {warning}", file=sys.stderr)
+        openpi_at = openpi_address(args)
     except ValueError as e:
         print(f"cogact-serve: {e}", file=sys.stderr)
         return 2
@@ -184,8 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # zenoh reports a bad endpoint or certificate here
         print(f"cogact-serve: cannot open the zenoh session on {listen}: {e}", file=sys.stderr)
         return 2
-    server = None
-    policy = None
+    server = openpi = policy = None
     try:
         from runtime.config.load import ConfigError
 
@@ -201,11 +219,23 @@ def main(argv: list[str] | None = None) -> int:
         stop = threading.Event()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
+        if openpi_at is not None:
+            from policy.transport.openpi_server import OpenpiServer
+
+            try:
+                openpi = OpenpiServer(server, *openpi_at)
+            except OSError as e:  # the port is taken, or the host is not this machine's
+                print(f"cogact-serve: cannot listen on --openpi-listen {args.openpi_listen}: {e}", file=sys.stderr)
+                return 2
         print(f"cogact-serve: serving {server.meta()['model_id']!r} on {args.key_prefix}/infer at "
               f"{', '.join(listen)}", flush=True)
+        if openpi is not None:
+            print(f"cogact-serve: serving openpi clients at {openpi.url}", flush=True)
         stop.wait()
         return 0
     finally:
+        if openpi is not None:
+            openpi.close()
         if server is not None:
             server.close()
         close = getattr(policy, "close", None)

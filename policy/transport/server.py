@@ -4,6 +4,9 @@
     {prefix}/meta    JSON: model_id, action_frame, unnorm_keys, chunk_shape, wire_version, uptime_s,
                      requests_served, errors, busy, pid
 
+`serve_request` is the one way into the model, for zenoh's worker and for the openpi front end
+(policy/transport/openpi_server.py) alike: one request at a time, whichever protocol it came by.
+
 Queries are handed from zenoh's callback to a queue and answered by one worker thread, so a slow model never blocks zenoh's own
 threads (the meta key keeps answering while the model runs). Every reply carries the server's receive and send
 times and the time spent in `predict`. A request whose client asked for a deadline (option "deadline_s") and that
@@ -61,6 +64,7 @@ class PolicyServer:
         self.busy = False
         self._started = time.monotonic()
         self._stop = threading.Event()
+        self._handle_lock = threading.Lock()  # one request at a time through the policy, from any front end
         self._queue: "queue.Queue[tuple[zenoh.Query, float] | None]" = queue.Queue()
         self._infer = session.declare_queryable(infer_key(prefix), self._on_infer)
         self._meta = session.declare_queryable(meta_key(prefix), self._on_meta)
@@ -99,12 +103,18 @@ class PolicyServer:
             query, t_recv = item
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
-                reply = self.handle(payload, t_recv)
+                reply = self.serve_request(payload, t_recv)
                 query.reply(infer_key(self.prefix), reply)
             except Exception:  # a client gone before its reply is not the server's problem
                 self.errors += 1
             finally:
                 query.drop()
+
+    def serve_request(self, payload: bytes, t_recv: float) -> bytes:
+        """`handle`, one request at a time: what every front end calls (zenoh's worker, the openpi server's
+        connections), so they share the policy, its counters and the deadline rule (the wait here counts)."""
+        with self._handle_lock:
+            return self.handle(payload, t_recv)
 
     def handle(self, payload: bytes, t_recv: float) -> bytes:
         """One request payload -> one reply payload (also usable without zenoh)."""

@@ -122,6 +122,17 @@ class InferReply:
 
 
 # ------------------------------------------------------------------------------------------------ request
+def check_image(image: Any) -> np.ndarray:
+    """`image` as a request can carry it: H x W x 3 uint8 RGB, 1..MAX_SIDE pixels per side; ValueError otherwise."""
+    img = np.asarray(image)
+    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"image must be H x W x 3 uint8 RGB, got shape {img.shape} dtype {img.dtype}")
+    h, w = img.shape[:2]
+    if not (0 < h <= MAX_SIDE and 0 < w <= MAX_SIDE):
+        raise ValueError(f"image {w}x{h} is outside 1..{MAX_SIDE} pixels per side")
+    return img
+
+
 def encode_request(
     request_id: int,
     image: np.ndarray,
@@ -133,12 +144,8 @@ def encode_request(
     options: dict[str, Any] | None = None,
     jpeg_quality: int | None = None,
 ) -> bytes:
-    img = np.asarray(image)
-    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
-        raise ValueError(f"image must be H x W x 3 uint8 RGB, got shape {img.shape} dtype {img.dtype}")
+    img = check_image(image)
     h, w = img.shape[:2]
-    if not (0 < h <= MAX_SIDE and 0 < w <= MAX_SIDE):
-        raise ValueError(f"image {w}x{h} is outside 1..{MAX_SIDE} pixels per side")
     if not 0 <= request_id < 2**64:
         raise ValueError(f"request_id must fit in 64 bits, got {request_id}")
     instr = instruction.encode()
