@@ -1,5 +1,6 @@
-"""`cogact-serve`: serve a policy over zenoh (policy/transport/server.py) until Ctrl-C / SIGTERM, and with
---openpi-listen also over openpi's websocket protocol (policy/transport/openpi_server.py).
+"""`cogact-serve`: serve a policy over zenoh (policy/transport/server.py) until Ctrl-C / SIGTERM, with
+--stream-listen also over the stream transport (policy/transport/stream_server.py), and with --openpi-listen also
+over openpi's websocket protocol (policy/transport/openpi_server.py).
 
     cogact-serve --checkpoint DIR         a released CogACT checkpoint directory (GPU box)
     cogact-serve --small-model FILE       the small CPU policy (policy/small_backbone.py)
@@ -13,6 +14,9 @@ options:
                           without client certificates, or any --openpi-listen network address); refused without it
     --openpi-listen HOST:PORT  also serve openpi-client robots at ws://HOST:PORT (beside the zenoh endpoint);
                           a loopback host (127.0.0.1, localhost, [::1]) unless --allow-unauthenticated
+    --stream-listen ENDPOINT  also serve over the stream transport (policy/transport/stream_server.py), the
+                          fastest: stream/HOST:PORT (plain TCP) or stream-tls/HOST:PORT (TLS from --tls-config, mutual
+                          with enable_mtls); the same access rule as --listen
     --connect ENDPOINT    also connect out (repeatable), e.g. to the sim process that publishes the sim state
     --key-prefix P        zenoh key prefix (default cogact): P/infer and P/meta
     --tls-config FILE     YAML with zenoh's TLS settings (keys of runtime.config.schema.TlsConfig)
@@ -50,6 +54,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("--openpi-listen", default=None, metavar="HOST:PORT",
                    help="also serve openpi-client robots over openpi's websocket + msgpack protocol")
+    p.add_argument("--stream-listen", default=None, metavar="ENDPOINT",
+                   help="also serve over the stream transport: stream/HOST:PORT or stream-tls/HOST:PORT")
     p.add_argument("--key-prefix", default="cogact")
     p.add_argument("--tls-config", metavar="FILE")
     p.add_argument("--allow-unauthenticated", action="store_true",
@@ -127,6 +133,25 @@ def openpi_address(args: argparse.Namespace) -> tuple[str, int] | None:
     return host, port
 
 
+def stream_listen_context(args: argparse.Namespace, tls: dict[str, Any] | None):
+    """(host, port, ssl context or None) of --stream-listen, None without it; ValueError for a bad endpoint, a
+    stream-tls one without --tls-config, or a network address that is not allowed (warnings printed)."""
+    if args.stream_listen is None:
+        return None
+    from policy.transport.stream_frames import parse_stream_endpoint
+    from policy.transport.stream_tls import server_context
+
+    scheme, host, port = parse_stream_endpoint(args.stream_listen)
+    for warning in check_exposure([args.stream_listen], tls, "--stream-listen", args.allow_unauthenticated,
+                                  "--allow-unauthenticated"):
+        print(f"cogact-serve: warning: {warning}", file=sys.stderr)
+    if scheme == "stream-tls":
+        if not tls:
+            raise ValueError(f"--stream-listen {args.stream_listen} needs --tls-config (certificate and key)")
+        return host, port, server_context(tls)
+    return host, port, None
+
+
 def load_policy(args: argparse.Namespace):  # -> Policy
     """The model for --checkpoint / --small-model."""
     import torch
@@ -195,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
         for warning in check_listen_access(listen, tls, args.allow_unauthenticated):
             print(f"cogact-serve: warning: {warning}", file=sys.stderr)
         openpi_at = openpi_address(args)
-    except ValueError as e:
+        stream_at = stream_listen_context(args, tls)
+    except (ValueError, OSError) as e:  # OSError: a certificate or key file that cannot be read
         print(f"cogact-serve: {e}", file=sys.stderr)
         return 2
     try:
@@ -203,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # zenoh reports a bad endpoint or certificate here
         print(f"cogact-serve: cannot open the zenoh session on {listen}: {e}", file=sys.stderr)
         return 2
-    server = openpi = policy = None
+    server = openpi = stream = policy = None
     try:
         from runtime.config.load import ConfigError
 
@@ -227,15 +253,28 @@ def main(argv: list[str] | None = None) -> int:
             except OSError as e:  # the port is taken, or the host is not this machine's
                 print(f"cogact-serve: cannot listen on --openpi-listen {args.openpi_listen}: {e}", file=sys.stderr)
                 return 2
+        if stream_at is not None:
+            from policy.transport.stream_server import StreamPolicyServer
+
+            try:
+                stream = StreamPolicyServer(server.serve_request, server.meta, *stream_at,
+                                            model_id=server.meta()["model_id"])
+            except OSError as e:
+                print(f"cogact-serve: cannot listen on --stream-listen {args.stream_listen}: {e}", file=sys.stderr)
+                return 2
         print(f"cogact-serve: serving {server.meta()['model_id']!r} on {args.key_prefix}/infer at "
               f"{', '.join(listen)}", flush=True)
         if openpi is not None:
             print(f"cogact-serve: serving openpi clients at {openpi.url}", flush=True)
+        if stream is not None:
+            print(f"cogact-serve: serving the stream transport at {args.stream_listen}", flush=True)
         stop.wait()
         return 0
     finally:
         if openpi is not None:
             openpi.close()
+        if stream is not None:
+            stream.close()
         if server is not None:
             server.close()
         close = getattr(policy, "close", None)

@@ -57,6 +57,11 @@ class SessionParts:
 
 
 # ------------------------------------------------------------------------------------------------------ parts
+#: a remote policy endpoint: the stream transport (policy/transport/stream_client.py) or a zenoh locator
+STREAM_POLICY_PREFIXES = ("stream/", "stream-tls/")
+REMOTE_POLICY_PREFIXES = STREAM_POLICY_PREFIXES + ("tcp/", "tls/", "udp/", "quic/")
+
+
 def resolve_policy_override(cfg: RobotConfig, override: str | None) -> RobotConfig:
     """--policy scripted | small-model:FILE | checkpoint:DIR | tcp/HOST:PORT (or tls/...) -> a config copy."""
     if not override:
@@ -69,10 +74,11 @@ def resolve_policy_override(cfg: RobotConfig, override: str | None) -> RobotConf
         # a path on the command line is relative to the working directory, not to the YAML's folder
         path = str(Path(path).expanduser().resolve()) if path else ""
         new = pol.model_copy(update={"source": "small_model" if kind == "small-model" else "checkpoint", "checkpoint": path})
-    elif override.startswith(("tcp/", "tls/", "udp/", "quic/")):
+    elif override.startswith(REMOTE_POLICY_PREFIXES):
         new = pol.model_copy(update={"source": "remote", "endpoint": override})
     else:
-        raise LaunchError(f"--policy {override!r}: expected scripted, small-model:FILE, checkpoint:DIR or tcp/HOST:PORT")
+        raise LaunchError(f"--policy {override!r}: expected scripted, small-model:FILE, checkpoint:DIR, "
+                          "stream/HOST:PORT or tcp/HOST:PORT")
     return cfg.model_copy(update={"policy": new})
 
 
@@ -141,6 +147,11 @@ def make_policy_client(loaded: LoadedConfig, cfg: RobotConfig, zenoh_session, si
     sampler = sampler_from_config(pol)  # policy.cfg_scale / ddim_steps: with every request, in-process or remote
     if pol.source == "remote":
         tls = tls_settings(pol.tls, loaded.resolve)  # certificate paths relative to the robot YAML
+        if pol.endpoint.startswith(STREAM_POLICY_PREFIXES):
+            from policy.transport.stream_client import StreamPolicyClient
+
+            return StreamPolicyClient(pol.endpoint, timeout=pol.request_timeout_s, unnorm_key=unnorm, tls=tls,
+                                      sampler=sampler)
         return ZenohPolicyClient(connect=[pol.endpoint], prefix=pol.key_prefix, timeout=pol.request_timeout_s, unnorm_key=unnorm, tls=tls,
                                  sampler=sampler)
     if pol.source == "scripted":

@@ -18,7 +18,7 @@ from __future__ import annotations
 import ipaddress
 from collections.abc import Mapping, Sequence
 
-TLS_PROTOCOLS = ("tls", "quic")
+TLS_PROTOCOLS = ("tls", "quic", "stream-tls")  # zenoh's TLS links, and the stream transport's (same settings)
 LOCAL_PROTOCOLS = ("unixsock-stream", "unixpipe", "vsock")
 
 

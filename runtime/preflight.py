@@ -119,7 +119,9 @@ def _check_calibration(loaded: LoadedConfig, cfg: RobotConfig) -> None:
 # ------------------------------------------------------------------------------------------------ policy
 def _load_policy(loaded: LoadedConfig, cfg: RobotConfig, override: str | None) -> Any:
     pol = cfg.policy
-    overridden = bool(override) and not override.startswith(("tcp/", "tls/", "udp/", "quic/"))
+    from runtime.app import REMOTE_POLICY_PREFIXES
+
+    overridden = bool(override) and not override.startswith(REMOTE_POLICY_PREFIXES)
     where = f"--policy {override}" if overridden else f"{loaded.path}: policy.checkpoint"
     if pol.source == "scripted":
         if cfg.sim is None:

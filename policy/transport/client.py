@@ -30,8 +30,9 @@ import zenoh
 from policy.sampler_options import predict_with_sampler, sampler_defaults, sampler_options
 from policy.transport.errors import PolicyReplyError, PolicyTimeout, PolicyUnavailable
 from policy.transport.keys import infer_key, meta_key
+from policy.transport.reply_check import RejectedReply, chunk_from_reply
 from policy.transport.statistics_meta import statistics_meta
-from policy.transport.wire import Status, WireDecodeError, decode_reply, encode_request
+from policy.transport.wire import WireDecodeError, decode_reply, encode_request
 from runtime.contracts import ACTION_DIM, CHUNK_LENGTH, ActionChunk, Observation
 from runtime.zenoh_session import session_config
 
@@ -125,20 +126,15 @@ class ZenohPolicyClient:
                     self.garbage_replies += 1
                     rejected.append(f"garbage reply ({e})")
                     continue
-                if rep.status == Status.BAD_REQUEST and rep.request_id == 0:  # the server could not read our id
-                    rejected.append(f"the server could not decode the request: {rep.error}")
+                try:
+                    chunk = chunk_from_reply(rep, rid, t_send, obs, time.monotonic())
+                except RejectedReply as e:
+                    self.stale_replies += int(e.stale)
+                    rejected.append(e.reason)
                     continue
-                if rep.request_id != rid or rep.client_send != t_send:
-                    self.stale_replies += 1
-                    rejected.append(f"reply for request {rep.request_id}, not {rid}: discarded as stale")
-                    continue
-                t_recv = time.monotonic()
-                if rep.status != Status.OK:
-                    raise PolicyReplyError(f"policy server answered {rep.status.name}: {rep.error}", rep.status.name)
                 self.last_reply = rep
                 self.last_normalized = rep.normalized
-                return ActionChunk(t_obs=obs.t_obs, actions=rep.actions, model_id=rep.model_id, request_id=rid,
-                                   infer_ms=rep.infer_ms, t_received=t_recv)
+                return chunk
             elapsed = time.monotonic() - t_send
         where = f"{infer_key(self.prefix)} via {', '.join(self.endpoints) or 'the session'}"
         if rejected:

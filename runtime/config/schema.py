@@ -227,7 +227,8 @@ class TlsConfig(Strict):
 
 class PolicyConfig(Strict):
     #: scripted: sim-only chunks from object poses; small_model: the compact CPU model; checkpoint: a released
-    #: CogACT checkpoint in-process; remote: cogact-serve over zenoh
+    #: CogACT checkpoint in-process; remote: cogact-serve at policy.endpoint (stream/HOST:PORT or stream-tls/...:
+    #: the stream transport; tcp/, tls/, quic/...: zenoh)
     source: Literal["scripted", "small_model", "checkpoint", "remote"] = "scripted"
     endpoint: str = "tcp/127.0.0.1:7447"
     checkpoint: str = ""
@@ -253,6 +254,22 @@ class PolicyConfig(Strict):
     key_prefix: str = "cogact"
     ensemble: EnsembleConfig = EnsembleConfig()
     tls: TlsConfig | None = None
+
+    @model_validator(mode="after")
+    def _stream_endpoint(self) -> "PolicyConfig":
+        """policy.endpoint stream/HOST:PORT (or stream-tls/, which needs policy.tls' root CA) is checked here."""
+        if self.source != "remote" or not self.endpoint.startswith(("stream/", "stream-tls/")):
+            return self
+        from policy.transport.stream_frames import parse_stream_endpoint
+
+        try:
+            parse_stream_endpoint(self.endpoint)
+        except ValueError as e:
+            raise ValueError(f"endpoint: {e}") from None
+        if self.endpoint.startswith("stream-tls/") and not (self.tls and self.tls.root_ca_certificate):
+            raise ValueError(f"endpoint {self.endpoint!r}: stream-tls needs policy.tls.root_ca_certificate (and "
+                             "connect_certificate / connect_private_key when the server requires mTLS)")
+        return self
 
 
 # --------------------------------------------------------------------------------------------------- limits
