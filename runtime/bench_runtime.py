@@ -1,8 +1,11 @@
-"""`cogact-bench runtime`: transport round trip of one policy request, against a raw zenoh ping baseline.
+"""`cogact-bench runtime`: transport round trip of one policy request, against openpi's transport and a raw zenoh
+ping baseline.
 
-    cogact-bench runtime [--requests N] [--warmup W] [--size 224] [--jpeg Q]
+    cogact-bench runtime [--blocks B --per-block N | --no-compare] [--requests N] [--warmup W] [--size 224] [--jpeg Q]
 
-What it measures, all on loopback with the server in another process:
+First the project's transports (stream, zenoh with shared memory off and on) against openpi's websocket + msgpack
+(the real openpi-client), at 224 x 224 and 480 x 640: runtime/bench_transport.py. Then, all on loopback with the
+server in another process:
 - policy: ZenohPolicyClient.infer() of one 224 x 224 RGB image (raw, or JPEG with --jpeg) to a PolicyServer whose
   policy returns a constant 16 x 7 chunk at once: encode, zenoh query, decode, policy call, encode, reply, decode.
   The model's own time is excluded by construction (it is `cogact-bench policy`'s job).
@@ -162,6 +165,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=30)
     p.add_argument("--size", type=int, default=224)
     p.add_argument("--jpeg", type=int, default=None, metavar="QUALITY")
+    p.add_argument("--blocks", type=int, default=6, help="transport comparison: interleaved blocks per transport")
+    p.add_argument("--per-block", type=int, default=100, help="transport comparison: requests per block")
+    p.add_argument("--compare-warmup", type=int, default=50, help="transport comparison: warm-up requests")
+    p.add_argument("--no-compare", action="store_true", help="skip the comparison with openpi's transport")
     p.add_argument("--serve", metavar="ENDPOINT", help=argparse.SUPPRESS)
     p.add_argument("--prefix", default="bench", help=argparse.SUPPRESS)
     p.add_argument("--reply-size", type=int, default=0, help=argparse.SUPPRESS)
@@ -173,6 +180,14 @@ def main(argv: list[str] | None = None) -> int:
         END_TO_END_HOOKS.append(end_to_end_rows)
     if args.serve:
         return serve(args.serve, args.prefix, args.reply_size)
+    if not args.no_compare:
+        from runtime.bench_transport import compare_transports, format_rows, stream_verdict
+
+        compared = compare_transports(args.blocks, args.per_block, args.compare_warmup)
+        print("transports against openpi's websocket + msgpack, client and server in separate processes, "
+              f"{args.blocks} interleaved blocks of {args.per_block} requests each (runtime/bench_transport.py):")
+        print("\n".join(format_rows(compared) + stream_verdict(compared)), flush=True)
+        print()
     rows = transport_rows(args)
     for hook in END_TO_END_HOOKS:
         rows += hook(args)
