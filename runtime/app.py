@@ -337,8 +337,9 @@ def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[s
     sim = None
     if cfg.sim is not None:
         sim_args = ["--task", instruction]
-        if cfg.policy.source == "remote":
-            # a scripted cogact-serve plans from the sim's privileged state: let the simulator reach it too
+        if cfg.policy.source == "remote" and not cfg.policy.endpoint.startswith(STREAM_POLICY_PREFIXES):
+            # a scripted cogact-serve plans from the sim's privileged state: let the simulator reach it too (a zenoh
+            # endpoint; over the stream transport a scripted server reaches the sim with its own --connect)
             sim_args += ["--zenoh-connect", cfg.policy.endpoint]
         sim = start_simulator(cfg, args.seed, sim_args, stack, log)
     zsession = open_transport(cfg, sim, stack)

@@ -92,7 +92,7 @@ SHIPPED_MODEL = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__f
 def test_the_shipped_learned_model_drives_the_arm(robot, served, tmp_path):
     """The trained small CogACT (policy/weights/cogact_small_sim.pt) on the vendor protocol: franka_sim as the
     README's main job runs it (the robot YAML's default, in process), realman_sim with cogact-serve serving it over
-    zenoh. Camera frames to the model, 16x7 chunks back, the adaptive ensemble, the frame conversion (realman_sim's
+    the stream transport (cogact-serve --stream-listen, cogact-run --policy stream/...). Camera frames to the model, 16x7 chunks back, the adaptive ensemble, the frame conversion (realman_sim's
     actions are camera-frame deltas through the hand-eye calibration) and the whole motion core. What is asserted
     holds for any correct stack, whatever the model's luck on this layout (its task success is cogact-eval's to
     measure): the session ends by its task verdict or its duration, never by a fault; chunks arrive at the policy
@@ -104,10 +104,11 @@ def test_the_shipped_learned_model_drives_the_arm(robot, served, tmp_path):
             "--estop-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
             "--instruction", "put the red block on the blue plate",
             "--duration", "20", "--no-status", "--record", str(rec_dir)]
-    if served:
-        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-        server = start_server(["--small-model", SHIPPED_MODEL, "--threads", "1"], endpoint, start_timeout_s=90.0)
-        argv += ["--policy", endpoint]
+    if served:  # over the stream transport (the zenoh one is the scripted test's above)
+        stream = f"stream/127.0.0.1:{free_tcp_port()}"
+        server = start_server(["--small-model", SHIPPED_MODEL, "--threads", "1", "--stream-listen", stream],
+                              f"tcp/127.0.0.1:{free_tcp_port()}", start_timeout_s=90.0)
+        argv += ["--policy", stream]
     try:
         run = child_process.run(argv, capture_output=True, text=True, timeout=300)
     finally:
