@@ -11,7 +11,8 @@ Queries are handed from zenoh's callback to a queue and answered by one worker t
 threads (the meta key keeps answering while the model runs). Every reply carries the server's receive and send
 times and the time spent in `predict`. A request whose client asked for a deadline (option "deadline_s") and that
 waited longer than that in the queue is answered EXPIRED instead of being run: after a stall the server catches up
-at once instead of working through answers nobody waits for.
+at once instead of working through answers nobody waits for. At most MAX_QUEUED requests wait; one more is answered
+BUSY from zenoh's callback at once, so a flood of requests cannot hold unbounded memory.
 
 The server knows nothing about robots. A policy that wants the observation time (the scripted sim policy plans
 from the observation time) implements `predict_at(image, instruction, unnorm_key, t_obs)`; t_obs is on the
@@ -38,13 +39,15 @@ import zenoh
 from policy.sampler_options import predict_with_sampler, sampler_defaults, sampler_options
 from policy.transport.keys import infer_key, meta_key
 from policy.transport.statistics_meta import statistics_meta
-from policy.transport.wire import VERSION, Status, WireDecodeError, decode_request, encode_reply
+from policy.transport.wire import VERSION, Status, WireDecodeError, decode_request, encode_reply, peek_request_ids
 from runtime.contracts import ACTION_DIM, CHUNK_LENGTH
 
 if TYPE_CHECKING:  # the model code (and torch) is imported only by whoever builds the policy
     from policy.cogact_policy import Policy
 
 CHUNK_SHAPE = (CHUNK_LENGTH, ACTION_DIM)
+#: requests waiting for the model at most; one more is answered BUSY at once (its payload is not held)
+MAX_QUEUED = 16
 
 
 def _is_unknown_unnorm_key(exc: BaseException) -> bool:
@@ -93,7 +96,23 @@ class PolicyServer:
 
     # ---------------------------------------------------------------------------------------------- infer
     def _on_infer(self, query: zenoh.Query) -> None:
-        self._queue.put((query, time.monotonic()))
+        t_recv = time.monotonic()
+        if self._queue.qsize() >= MAX_QUEUED:  # a flood: answer BUSY at once instead of holding its payloads
+            self._answer_busy(query, t_recv)
+            return
+        self._queue.put((query, t_recv))
+
+    def _answer_busy(self, query: zenoh.Query, t_recv: float) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        ids = peek_request_ids(payload)
+        request_id, client_send = ids if ids is not None else (0, 0.0)
+        self.errors += 1
+        try:
+            query.reply(infer_key(self.prefix), encode_reply(
+                request_id, Status.BUSY, client_send, t_recv, time.monotonic(), 0.0,
+                getattr(self.policy, "model_id", ""), error=f"server busy: {MAX_QUEUED} requests already queued"))
+        finally:
+            query.drop()
 
     def _serve(self) -> None:
         while True:

@@ -78,6 +78,7 @@ class Status(enum.IntEnum):
     UNKNOWN_UNNORM_KEY = 3
     BAD_OUTPUT = 4  # the policy returned a chunk of the wrong shape or with non-finite values
     EXPIRED = 5  # the request waited in the server's queue longer than the client's deadline_s option
+    BUSY = 6  # the server's queue was full: the request was answered at once, not queued
 
 
 class WireDecodeError(ValueError):
@@ -189,6 +190,17 @@ def _finite_time(value: float, name: str) -> float:
     if not math.isfinite(value):
         raise WireDecodeError(name, f"must be finite, got {value}")
     return value
+
+
+def peek_request_ids(payload: bytes | memoryview) -> tuple[int, float] | None:
+    """(request_id, client_send) from a request's header without decoding the rest; None if it is no request."""
+    if len(payload) < _REQ.size:
+        return None
+    fields = _REQ.unpack_from(payload)
+    magic, version, request_id, client_send = fields[0], fields[1], fields[5], fields[6]
+    if magic != REQUEST_MAGIC or version != VERSION:
+        return None
+    return int(request_id), float(client_send)
 
 
 def decode_request(payload: bytes | memoryview) -> InferRequest:
