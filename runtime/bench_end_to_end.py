@@ -13,6 +13,8 @@ Rows:
 - chunk arrival -> first command: t_command - t_received, the runtime's own added latency; target: within
   inference time + 2 control ticks overall, i.e. this row under 2 ticks;
 - deadline misses with the policy running: missed + overrun ticks as a percentage.
+Baselines in the notes: observation -> command against its floor (the model's time plus the mean frame age, half a
+frame period), chunk -> first command against its 2-tick target, as ratios.
 """
 
 from __future__ import annotations
@@ -46,13 +48,17 @@ def end_to_end_rows(args: argparse.Namespace) -> list:
     due = st.ticks + st.missed
     misses = 100.0 * (st.missed + st.overruns) / due if due else float("nan")
     p99 = lambda xs: float(np.percentile(xs, 99))  # noqa: E731
+    # the floor an ideal stack reaches: the model's time plus the mean age of the newest frame (half a frame period)
+    floor_ms = args.infer_ms + 500.0 / args.camera_fps
     return [
         Row("observation -> command", statistics.median(total), p99(total), len(total),
-            f"policy {args.infer_ms:.0f} ms + round trip + frame age ({args.camera_fps:g} fps camera)"),
+            f"policy {args.infer_ms:.0f} ms + round trip + frame age ({args.camera_fps:g} fps camera); "
+            f"median x{statistics.median(total) / floor_ms:.2f} the floor {floor_ms:.1f} ms"),
         Row("  observation -> chunk", statistics.median(obs_to_arrival), p99(obs_to_arrival), len(total),
             "frame age at request + round trip + inference"),
         Row("  chunk -> first command", statistics.median(dispatch), p99(dispatch), len(total),
-            f"target < 2 ticks = {2 * tick_ms:.1f} ms at {h.parts.cfg.rates.control_hz:g} Hz"),
+            f"target < 2 ticks = {2 * tick_ms:.1f} ms at {h.parts.cfg.rates.control_hz:g} Hz: median "
+            f"x{statistics.median(dispatch) / (2 * tick_ms):.2f}, p99 x{p99(dispatch) / (2 * tick_ms):.2f} of it"),
         Row("deadline misses, policy on", misses, misses, due,
             f"% of ticks missed or overrun ({outcome.loop_summary.split(',')[0]})"),
     ]
