@@ -217,7 +217,8 @@ def sim_task_checker(zenoh_session, sim) -> Callable[[], tuple[bool, str]]:
 
 
 class RecordingEnsembler:
-    """Hands each chunk to the recorder on its way into the ensembler (--record)."""
+    """Hands each chunk to the recorder (or the session's taps: runtime/viewer/tap.py) on its way into the ensembler
+    (--record, --view)."""
 
     def __init__(self, inner, recorder) -> None:
         self.inner, self.recorder = inner, recorder
@@ -384,12 +385,25 @@ def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[s
             raise LaunchError(f"--record {args.record}: {e}") from None
         stack.callback(recorder.close)  # an exception below still ends the log cleanly (idempotent)
 
-    from runtime.policy_worker import PolicyWorker
+    viewer = None
+    if getattr(args, "view", None) is not None or getattr(args, "view_save", None) is not None:
+        from runtime.viewer.attach import start_viewer
+        from runtime.viewer.rerun_log import ViewerError
 
-    ensembler_in = RecordingEnsembler(ensembler, recorder) if recorder is not None else ensembler
+        try:  # --view / --view-save: the same samples as the recorder, at the same points (runtime/viewer/tap.py)
+            viewer = start_viewer(cfg, t_base_cam, motion.events, args.view, args.view_save, log)
+        except ViewerError as e:
+            raise LaunchError(str(e)) from None
+        stack.callback(viewer.close)  # idempotent, like the recorder's
+
+    from runtime.policy_worker import PolicyWorker
+    from runtime.viewer.tap import combine_taps
+
+    tap = combine_taps(recorder, viewer)  # the recorder alone is attached as itself
+    ensembler_in = RecordingEnsembler(ensembler, tap) if tap is not None else ensembler
     worker = PolicyWorker(camera, client, ensembler_in, instruction, cfg.rates.policy_period_s, cfg.watchdog,
                           request_timeout=cfg.policy.request_timeout_s, safety_log=motion.events,
-                          on_frame=None if recorder is None else (lambda f: recorder.frame(f.t, f.seq, f.image)))
+                          on_frame=None if tap is None else (lambda f: tap.frame(f.t, f.seq, f.image)))
 
     driver = connect_driver(cfg, sim, stack, log)
 
@@ -410,7 +424,7 @@ def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[s
 
     parts = SessionParts(
         cfg=cfg, driver=driver, camera=camera, motion=motion, ensembler=ensembler, gripper_mapper=mapper,
-        gripper=gripper, worker=worker, estop_latch=latch, t_base_cam=t_base_cam, recorder=recorder,
+        gripper=gripper, worker=worker, estop_latch=latch, t_base_cam=t_base_cam, recorder=tap,
         task_checker=sim_task_checker(zsession, sim) if sim else None, sim=sim, zenoh=zsession,
     )
     duration = args.duration if args.duration is not None else (cfg.sim.episode_s if cfg.sim is not None else None)
@@ -427,6 +441,8 @@ def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[s
         log(f"recorded: {recorded.describe()}")
         if recorded.error and outcome.code == ExitCode.TASK_DONE:  # asked for a recording and did not get all of it
             outcome.code, outcome.reason = ExitCode.RUNTIME_ERROR, f"{outcome.reason}, but {recorded.error}"
+    if viewer is not None:  # after the recorder: the viewer's events include the recorder's last ones
+        log(f"viewer: {viewer.close().describe()}")
     for e in gripper_errors[:3]:
         log(f"gripper error: {e}")
     print(format_summary(outcome, motion.events.events, worker.status()), file=sys.stderr)

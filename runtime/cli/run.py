@@ -1,4 +1,5 @@
-"""`cogact-run --robot NAME|PATH --instruction TEXT [--policy ...] [--duration S] [--record DIR]`."""
+"""`cogact-run --robot NAME|PATH --instruction TEXT [--policy ...] [--duration S] [--record DIR] [--view [URL]]
+[--view-save FILE.rrd]`."""
 
 from __future__ import annotations
 
@@ -20,6 +21,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override policy.precision of an in-process model (policy/inference_precision.py)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until the task is done, or Ctrl-C; a sim profile's sim.episode_s)")
     p.add_argument("--record", default=None, help="write an episode log to this folder")
+    p.add_argument("--view", nargs="?", const="spawn", default=None, metavar="URL",
+                   help="stream the run to the rerun viewer (the view extra): spawned here, or the one at URL "
+                        "(rerun+http://HOST:9876/proxy)")
+    p.add_argument("--view-save", default=None, metavar="FILE.rrd",
+                   help="write the viewer's stream to this file (open it with `rerun FILE.rrd`)")
     p.add_argument("--seed", type=int, default=None, help="sim scene seed (sim profiles)")
     p.add_argument("--no-status", action="store_true", help="no live status line")
     p.add_argument("--estop-listen", action="append", default=None, metavar="ENDPOINT",
@@ -47,6 +53,14 @@ def main(argv: list[str] | None = None) -> int:
         try:
             check_record_folder(args.record)
         except RecordFolderError as e:
+            print(f"cogact-run: {e}", file=sys.stderr)
+            return ExitCode.BAD_CONFIG
+    if args.view is not None or args.view_save is not None:  # before anything starts, like --record
+        from runtime.viewer.rerun_log import ViewerError, check_view_options
+
+        try:
+            check_view_options(args.view, args.view_save, args.sim_time)
+        except ViewerError as e:
             print(f"cogact-run: {e}", file=sys.stderr)
             return ExitCode.BAD_CONFIG
     if args.sim_time:
