@@ -216,6 +216,22 @@ def sim_task_checker(zenoh_session, sim) -> Callable[[], tuple[bool, str]]:
     return check
 
 
+def session_limits(cfg: RobotConfig) -> dict[str, list[float]]:
+    """The joint range and speed limits the motion core enforces (rad, rad/s), as recorded in a log's meta."""
+    from runtime.motion.controller import hard_joint_range
+
+    lo, hi = hard_joint_range(cfg)
+    return {"q_min": np.asarray(lo, float).tolist(), "q_max": np.asarray(hi, float).tolist(),
+            "dq_max": np.asarray(cfg.velocity_limits(), float).tolist()}
+
+
+def ensemble_facts(cfg: RobotConfig, ensembler: Any) -> dict[str, Any]:
+    """The ensemble the session runs: the YAML's kind and alpha, and the horizon K the ensembler was built with."""
+    e = cfg.policy.ensemble
+    k = getattr(ensembler, "horizon_k", e.horizon_k)
+    return {"kind": e.kind, "horizon_k": None if k is None else int(k), "alpha": float(e.alpha)}
+
+
 class RecordingEnsembler:
     """Hands each chunk to the recorder (or the session's taps: runtime/viewer/tap.py) on its way into the ensembler
     (--record, --view)."""
@@ -380,6 +396,8 @@ def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[s
                 "rotation": cfg.policy.rotation, "policy_period_s": cfg.rates.policy_period_s,
                 "control_hz": cfg.rates.control_hz,
                 "T_base_cam": None if t_base_cam is None else np.asarray(t_base_cam).tolist(),
+                # what the session enforced and ensembled with, for cogact-report (runtime/report/settings.py)
+                "limits": session_limits(cfg), "ensemble": ensemble_facts(cfg, ensembler),
             }, dof=len(cfg.velocity_limits()), safety_log=motion.events)
         except LogWriteError as e:
             raise LaunchError(f"--record {args.record}: {e}") from None

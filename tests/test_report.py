@@ -254,3 +254,11 @@ def test_the_report_of_a_real_cogact_run_recording(tmp_path, capsys):
     assert figs["chunks received"] == len(rec["chunk_t_obs"]) > 5
     assert figs["replayed ensemble vs recorded action, max abs difference"] < 1e-5  # the session's own ensemble
     assert figs["safety events"] == len(rec.events)
+    # the session recorded what it enforced and ensembled with, and the report took them from there
+    from runtime.app import session_limits
+    from runtime.config import load_robot_config
+
+    assert rec.meta["limits"] == session_limits(load_robot_config(rec.meta["robot"]).config)
+    assert rec.meta["ensemble"]["kind"] == "adaptive" and rec.meta["ensemble"]["horizon_k"] >= 1
+    text = (rec.path / "report" / "report.md").read_text()
+    assert "meta.json (the limits the session ran with)" in text and "meta.json (the session's ensemble)" in text
