@@ -24,6 +24,10 @@ Speed on the CPU: for SmallPolicy the episodes' frames are decoded and resized o
 (policy/frame_cache.py; a step indexes it instead of running PIL per image); `precision` "auto" runs the forward
 pass in bf16 autocast where the CPU has AMX / AVX512-BF16 (policy/cpu_precision.py), with the math attention kernel
 (training_context); `threads` sets torch's intra-op threads; `progress` shows samples/s and the time left.
+
+Beyond one process (torchrun, DDP / FSDP, gradient accumulation, resumable checkpoints, LoRA): policy/distributed/,
+which `train()` hands the run to under torchrun or when one of its settings is given (TrainConfig.uses_engine);
+TrainingRun's `_trainable` hook is where it freezes, adds LoRA and wraps the model before the optimizer exists.
 """
 
 from __future__ import annotations
@@ -90,6 +94,29 @@ class TrainConfig:
     # head on the same feature asks it directly where this observation and instruction lead. Training only: the
     # head is not part of the saved model, inference is CogACT's DiT alone. 0: off.
     aux_chunk_weight: float = 0.0
+    # Distributed / parameter-efficient training (policy/distributed/). All off by default: the single-process loop
+    # above, exactly as before. Any of them set, or the process started by torchrun, runs policy.distributed's
+    # engine: global batch = batch_size x world size x grad_accum, a deterministic per-(seed, step, micro-batch)
+    # data order and randomness, DDP or FSDP (strategy "auto": DDP for the small model / an action model alone,
+    # FSDP for the full CogACT), resumable checkpoints every `checkpoint_every` steps under output/resume/.
+    strategy: str | None = None  # None | "auto" | "ddp" | "fsdp"
+    grad_accum: int = 1
+    resume: Path | None = None  # a run's output folder (its newest checkpoint) or one output/resume/step-N folder
+    checkpoint_every: int = 0
+    lora_rank: int = 0  # CogACT: LoRA adapters on the LLaMA projections (then LLM, vision and projector frozen)
+    lora_alpha: float | None = None  # None: = lora_rank (scale 1)
+    # CogACT with full_finetune under the engine: the parts kept frozen (None: the reference's default, the vision
+    # backbone; () trains everything). The single-process loop ignores it, as before.
+    freeze: tuple[str, ...] | None = None
+    activation_checkpointing: bool = True  # engine: the LLaMA decoder layers, when the LLM is trained
+
+    def uses_engine(self) -> bool:
+        """Whether policy.distributed's engine runs this config (else the single-process loop)."""
+        from policy.distributed.launch import launched_by_torchrun
+
+        return (self.strategy is not None or self.grad_accum != 1 or self.resume is not None
+                or self.checkpoint_every > 0 or self.lora_rank > 0 or self.freeze is not None
+                or launched_by_torchrun())
 
     def validate(self) -> None:
         for name in ("steps", "batch_size", "repeated_diffusion_steps"):
@@ -105,6 +132,20 @@ class TrainConfig:
             raise ValueError(f"aux_chunk_weight must be a finite number >= 0, got {self.aux_chunk_weight}")
         if not 0 <= self.augment_shift_px <= 32:
             raise ValueError(f"augment_shift_px must be in 0 .. 32, got {self.augment_shift_px}")
+        if self.strategy not in (None, "auto", "ddp", "fsdp"):
+            raise ValueError(f"strategy must be auto, ddp or fsdp, got {self.strategy!r}")
+        for name in ("grad_accum",):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("checkpoint_every", "lora_rank"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.lora_alpha is not None and not (self.lora_alpha > 0 and np.isfinite(self.lora_alpha)):
+            raise ValueError(f"lora_alpha must be a positive number, got {self.lora_alpha}")
+        unknown = set(self.freeze or ()) - {"vision_backbone", "projector", "llm_backbone"}
+        if unknown:
+            raise ValueError(f"freeze: unknown part(s) {sorted(unknown)}; known: vision_backbone, projector, "
+                             "llm_backbone")
 
 
 @dataclass
@@ -293,11 +334,22 @@ def _small_policy_cognition(episodes: list[Episode], vla: Any, cache: FrameCache
 class TrainingRun:
     """One training run, step by step (`train()` runs it to the end; `cogact-bench train` times single steps)."""
 
+    writes_outputs = True  # policy.distributed's engine: rank 0 only
+    global_batch: int  # examples per optimizer step (batch_size here; x world size x grad_accum in the engine)
+    config_extra: dict[str, Any] = {}  # more facts for config.json["cogact_robot"] (the engine's layout)
+    resumed_steps = 0  # steps of `losses` run before this process (the engine's --resume)
+
+    def _trainable(self, params: list[nn.Parameter]) -> list[nn.Parameter]:
+        """The parameters the optimizer steps (a hook: policy.distributed's engine freezes, adds LoRA and wraps the
+        model for DDP / FSDP here, before the optimizer exists)."""
+        return params
+
     def __init__(self, config: TrainConfig, vla: Any | None = None) -> None:
         config.validate()
         self.config = config
         self.vla = vla
         self.t_start = time.perf_counter()
+        self.global_batch = config.batch_size
         if config.threads is not None:
             torch.set_num_threads(config.threads)
         self.precision, self.precision_note = resolve_precision(config.precision, config.device)
@@ -307,11 +359,12 @@ class TrainingRun:
         self.out = out = Path(config.output)
         out.mkdir(parents=True, exist_ok=True)
         self.cache: FrameCache | None = None
+        self.shift_rng = np.random.default_rng(config.seed + 1)  # the image shift's draws (small model)
         if config.frame_cache and _is_small_policy(vla) and (
                 config.full_finetune or not _all_have_cognition(config.episodes)):
             episodes, self.cache = _load_small_policy_data(config, vla, out)
             cognition_of = _small_policy_cognition(episodes, vla, self.cache, config.full_finetune, device,
-                                                   config.augment_shift_px, np.random.default_rng(config.seed + 1))
+                                                   config.augment_shift_px, self.shift_rng)
             token_size = vla.action_model.token_size
         else:
             episodes = load_episodes(config.episodes)
@@ -345,9 +398,10 @@ class TrainingRun:
                 torch.manual_seed(config.seed + 2)
                 self.aux_head = nn.Linear(token_size, config.chunk_length * model.in_channels).to(device)
             params = params + list(self.aux_head.parameters())
-        self.params = params
+        self.params = params = self._trainable(params)
         self.optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
-        self.stats_path = write_statistics(out, self.key, self.stats[self.key])
+        self.stats_path = (write_statistics(out, self.key, self.stats[self.key]) if self.writes_outputs
+                           else out / "dataset_statistics.json")
         self.losses: list[float] = []
         self.generator = torch.Generator(device=device).manual_seed(config.seed)
 
@@ -402,7 +456,7 @@ class TrainingRun:
             extra["model"] = str(_save_full_model(vla, out / "model", config.weights_dtype))
         k = ensemble_window(motion_std(stats[key])) if motion_std(stats[key]) > 0 else 1
         seconds = time.perf_counter() - self.t_start
-        samples = len(losses) * config.batch_size
+        samples = (len(losses) - self.resumed_steps) * self.global_batch
         settings = {k2: _json_value(v) for k2, v in asdict(config).items()}
         (out / "config.json").write_text(json.dumps({
             "vla": {"action_model_type": model.model_type},
@@ -417,6 +471,7 @@ class TrainingRun:
                 "precision": self.precision,
                 "seconds": round(seconds, 1),
                 "samples_per_s": round(samples / seconds, 2) if seconds > 0 else None,
+                **self.config_extra,
             },
         }, indent=2))
         if losses:
@@ -459,7 +514,14 @@ def train(
     vla: Any | None = None,
     on_step: Callable[[int, float], None] | None = None,
 ) -> TrainResult:
-    """Run the fine-tuning loop; returns the per-step losses and where the results were written."""
+    """Run the fine-tuning loop; returns the per-step losses and where the results were written.
+
+    Under torchrun, or with any of strategy / grad_accum / resume / checkpoint_every / lora_rank / freeze set,
+    policy.distributed.engine runs it (TrainConfig.uses_engine)."""
+    if config.uses_engine():
+        from policy.distributed.engine import train_distributed
+
+        return train_distributed(config, vla, on_step)
     run = TrainingRun(config, vla)
     try:
         log.info("training in %s, %d threads, %d examples", run.precision_note, torch.get_num_threads(), len(run.index))

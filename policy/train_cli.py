@@ -76,6 +76,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-every", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
+    # distributed / parameter-efficient training (policy/distributed/; README "Fine-tuning on GPUs")
+    g = p.add_argument_group("distributed training (torchrun) and LoRA")
+    g.add_argument("--strategy", default=None, choices=["auto", "ddp", "fsdp"],
+                   help="DDP or FSDP (full sharding); auto: DDP for the small model, FSDP for --vla. Default: auto "
+                        "under torchrun, else the single-process loop")
+    g.add_argument("--grad-accum", type=int, default=1, metavar="N",
+                   help="accumulate N micro-batches per optimizer step (global batch = batch size x processes x N)")
+    g.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue from a training checkpoint: a run's output folder (its newest) or OUTPUT/resume/step-N")
+    g.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                   help="write a resumable checkpoint (model, optimizer, data position) every N steps and at the end")
+    g.add_argument("--lora-rank", type=int, default=0, metavar="R",
+                   help="with --vla: LoRA adapters of rank R on the LLM (LLM, vision, projector frozen; DiT trained); "
+                        "the saved model has them merged")
+    g.add_argument("--lora-alpha", type=float, default=None, help="LoRA scale alpha / R (default alpha = R)")
+    g.add_argument("--freeze", nargs="+", default=None, metavar="PART",
+                   choices=["vision_backbone", "projector", "llm_backbone", "none"],
+                   help="with --vla --full-finetune on the distributed engine: parts kept frozen (default: "
+                        "vision_backbone, as the reference; `none` trains everything)")
     return p
 
 
@@ -114,7 +133,12 @@ def main(argv: list[str] | None = None) -> int:
         full_finetune=args.full_finetune or (args.small_model is not None and not args.freeze_backbone),
         precision=args.precision, threads=args.threads, progress=not args.no_progress, max_cache_mb=args.max_cache_mb,
         augment_shift_px=args.augment_shift, weights_dtype=args.weights_dtype, aux_chunk_weight=args.aux_chunk_weight,
+        strategy=args.strategy, grad_accum=args.grad_accum, resume=args.resume, checkpoint_every=args.checkpoint_every,
+        lora_rank=args.lora_rank, lora_alpha=args.lora_alpha,
+        freeze=None if args.freeze is None else tuple(f for f in args.freeze if f != "none"),
     )
+    if config.uses_engine():
+        args.device = "cpu"  # load on the CPU (memory-mapped); the engine places it (cuda:LOCAL_RANK, or sharded)
     vla = None
     try:
         if args.small_model is not None:
@@ -133,12 +157,22 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, KeyError) as e:
         print(f"cogact-train: {e}", file=sys.stderr)
         return 2
+    except RuntimeError as e:
+        from policy.distributed.launch import RankFailure
+
+        if not isinstance(e, RankFailure):
+            raise
+        print(f"cogact-train: {e}", file=sys.stderr)
+        return 1
+    if result.extra.get("rank", 0) != 0:  # torchrun: rank 0 reports
+        return 0
     first = sum(result.losses[:10]) / min(10, len(result.losses))
     last = sum(result.losses[-10:]) / min(10, len(result.losses))
     print(f"trained {len(result.losses)} steps in {result.seconds:.1f} s: loss {first:.4f} -> {last:.4f}")
     print(f"checkpoint: {result.checkpoint}")
     print(f"statistics: {result.statistics}  (adaptive ensemble K = {result.ensemble_k})")
-    samples = len(result.losses) * config.batch_size
+    samples = (len(result.losses) - result.extra.get("resumed_steps", 0)) * result.extra.get("global_batch",
+                                                                                           config.batch_size)
     print(f"speed: {samples / result.seconds:.1f} samples/s overall (frame caching and start-up included), "
           f"{result.extra['precision_note']}, {result.extra['threads']} threads")
     if "model" in result.extra:
