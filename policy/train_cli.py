@@ -13,6 +13,16 @@ OUTPUT/model/small_policy.pt (what `--policy small-model:FILE` loads), the loss 
 Episodes: a folder of episode_XXXX.npz (policy/episodes.py), or several (`--episodes A B`: one dataset, one set of
 statistics, e.g. the demonstrations of two arms). Without --vla every episode must carry precomputed
 `cognition` features; with --vla the model computes them from the episodes' images.
+
+Or a local LeRobotDataset v3.0 (`--dataset PATH`, whoever wrote it): its actions become CogACT's 7-D action by a
+declared mapping (--action-map, policy/lerobot_format/action_map.py; default: a 7-wide `action` column as xyz, rpy,
+gripper), its camera (--image-key, default: the first video / image feature) the images. Mapping and key are
+checked against meta/info.json first, then each episode's values (NaN, the gripper's range), each error naming
+the column; the episodes are then written once as episode files under OUTPUT/lerobot_episodes/ (reused while the
+dataset and the mapping stay the same) and trained on as --episodes would:
+
+    cogact-train --dataset ~/lerobot/pick --action-map "ee[0:3]=xyz,ee[3:6]=axis_angle,grip[0]=gripper@1:0" \
+                 --image-key observation.images.top --output runs/pick --small-model new --image-size 96
 """
 
 from __future__ import annotations
@@ -27,8 +37,16 @@ from policy.train import TrainConfig, train
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cogact-train", description=__doc__.split("\n\n")[0])
-    p.add_argument("--episodes", type=Path, required=True, nargs="+", metavar="DIR",
-                   help="folder(s) of episode_XXXX.npz (several folders are one dataset, in the order given)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--episodes", type=Path, nargs="+", metavar="DIR",
+                     help="folder(s) of episode_XXXX.npz (several folders are one dataset, in the order given)")
+    src.add_argument("--dataset", type=Path, default=None, metavar="PATH",
+                     help="a local LeRobotDataset v3.0 folder (meta/info.json, data/, videos/)")
+    p.add_argument("--action-map", default=None, metavar="SPEC|FILE.yaml",
+                   help="with --dataset: which columns give xyz, the rotation and the gripper, e.g. "
+                        "action[0:3]=xyz,action[3:6]=rpy,action[6]=gripper (the default) or a YAML file")
+    p.add_argument("--image-key", default=None, metavar="KEY",
+                   help="with --dataset: the camera feature (default: the first video / image feature)")
     p.add_argument("--output", type=Path, required=True, help="output folder (checkpoint, statistics, config)")
     p.add_argument("--dataset-name", default="custom_finetuning", help="unnorm_key written to the statistics")
     p.add_argument("--model-type", default="DiT-B", help="DiT-S, DiT-B, DiT-L, or a name with --hidden/--depth/--heads")
@@ -141,6 +159,13 @@ def main(argv: list[str] | None = None) -> int:
         args.device = "cpu"  # load on the CPU (memory-mapped); the engine places it (cuda:LOCAL_RANK, or sharded)
     vla = None
     try:
+        if args.dataset is None and (args.action_map is not None or args.image_key is not None):
+            raise ValueError("--action-map and --image-key apply to --dataset")
+        if args.dataset is not None:
+            from policy.lerobot_format.episode_cache import episodes_from_dataset
+
+            config.episodes = episodes_from_dataset(args.dataset, args.output / "lerobot_episodes", args.action_map,
+                                                    args.image_key, log=logging.getLogger("cogact-train").info)
         if args.small_model is not None:
             vla = _small_model(args)
         elif args.image_size is not None or args.freeze_backbone or args.augment_shift or args.weights_dtype != "float32":

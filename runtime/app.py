@@ -398,7 +398,8 @@ def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[s
                 "T_base_cam": None if t_base_cam is None else np.asarray(t_base_cam).tolist(),
                 # what the session enforced and ensembled with, for cogact-report (runtime/report/settings.py)
                 "limits": session_limits(cfg), "ensemble": ensemble_facts(cfg, ensembler),
-            }, dof=len(cfg.velocity_limits()), safety_log=motion.events)
+            }, dof=len(cfg.velocity_limits()), safety_log=motion.events,
+                training_format=getattr(args, "record_format", "npz"))  # --record-format
         except LogWriteError as e:
             raise LaunchError(f"--record {args.record}: {e}") from None
         stack.callback(recorder.close)  # an exception below still ends the log cleanly (idempotent)

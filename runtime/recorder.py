@@ -10,6 +10,10 @@ Each session claims the next index XXXX in DIR and writes:
 * ``episode_XXXX.npz`` at a clean close, in the training format of policy/episodes.py (the executed actions, one
   per policy step, each with the camera frame its newest chunk was computed from, and the instruction), so
   ``cogact-train --episodes DIR`` fine-tunes on it directly. It is built from the log on disk, one frame at a time.
+* with training_format "lerobot" (``--record-format lerobot``) instead, or "both": the same rows (plus the joint
+  positions last measured before each action) as one episode of a LeRobotDataset v3.0 rooted at DIR
+  (policy/lerobot_format/live.py), written by the writer thread as the samples drain (the frames into an H.264
+  stream), added to the dataset at a clean close; ``cogact-train --dataset DIR`` trains on it.
 
 How it is written (bounded memory, the control thread never waits):
 
@@ -52,6 +56,7 @@ CHUNK_SHAPE = (16, ACTION_DIM)
 DRAIN_S = 0.1  # how often the writer takes what is queued
 MAX_FLUSH_PERIOD_S = 1.0
 PROBE_BYTES = 1 << 20  # --record must be able to take at least this much before the session starts
+TRAINING_FORMATS = ("npz", "lerobot", "both")  # what a clean close adds to DIR besides the log (module docstring)
 
 
 class RecordFolderError(ValueError):
@@ -105,6 +110,7 @@ class RecordResult:
     rows: dict[str, int]
     dropped: dict[str, int]
     error: str | None
+    lerobot: str | None = None  # "LeRobot episode N (T frames) in DIR" when one was added
 
     def describe(self) -> str:
         kept = ", ".join(f"{v} {k}" for k, v in self.rows.items() if v)
@@ -114,6 +120,8 @@ class RecordResult:
         text += ")"
         if self.episode is not None:
             text += f" and {self.episode}"
+        if self.lerobot is not None:
+            text += f" and {self.lerobot}"
         if self.error:
             text += f"; error: {self.error}"
         return text
@@ -137,7 +145,10 @@ class EpisodeRecorder:
         open_file: fmt.OpenFile = open,
         durable: bool = True,
         png_level: int = 1,
+        training_format: str = "npz",
     ) -> None:
+        if training_format not in TRAINING_FORMATS:
+            raise ValueError(f"training_format must be one of {', '.join(TRAINING_FORMATS)}, got {training_format!r}")
         if not 0 < flush_period_s <= MAX_FLUSH_PERIOD_S:
             raise ValueError(f"flush_period_s must lie in (0, {MAX_FLUSH_PERIOD_S}] s, got {flush_period_s}")
         self.folder = Path(folder)
@@ -158,6 +169,17 @@ class EpisodeRecorder:
         }
         self.files = fmt.LogFiles(self.log_dir, open_file, durable)
         self.files.write_meta(self.meta)  # raises LogWriteError: the caller reports it before the session starts
+        self.training_format = training_format
+        self._lerobot = None  # policy/lerobot_format/live.py LiveEpisode, fed by the writer thread
+        if self.training_format != "npz":
+            from policy.lerobot_format.live import LiveEpisode
+
+            try:
+                self._lerobot = LiveEpisode(self.folder, instruction, self.meta, dof)
+            except ValueError as e:  # a dataset this session's rows do not fit (fps, features): before it starts
+                raise fmt.LogWriteError(f"--record {self.folder} (LeRobot dataset): {e}") from None
+            except OSError as e:
+                raise fmt.LogWriteError(f"--record {self.folder} (LeRobot dataset): {e.strerror or e}") from None
         self._rows: deque = deque()
         self._frames: deque = deque()
         self._queue_rows, self._queue_frames = queue_rows, queue_frames
@@ -233,12 +255,17 @@ class EpisodeRecorder:
         self.files.close()
 
     def _drain(self) -> None:
+        live = self._lerobot
         while self._rows:
             name, row = self._rows.popleft()
             if name == "chunk" and row[4].shape != CHUNK_SHAPE:
                 self.dropped[name] += 1
                 continue
             self._pending[name].append(row)
+            if live is not None and name == "state":  # the LeRobot episode, as it drains
+                live.state(row[0], row[1])
+            elif live is not None and name == "action":
+                live.action(*row)
         while self._frames:
             t, seq, image = self._frames.popleft()
             image = np.asarray(image)
@@ -246,6 +273,8 @@ class EpisodeRecorder:
                 self.dropped["frame"] += 1
                 continue
             self._pending_frames.append((t, seq, fmt.encode_png(image, self.png_level), image.shape[0], image.shape[1]))
+            if live is not None:
+                live.frame(t, seq, image)
 
     def _flush(self) -> None:
         files = self.files
@@ -275,6 +304,8 @@ class EpisodeRecorder:
             files.append(fmt.EVENTS, b"".join(json.dumps(event_dict(e)).encode() + b"\n" for e in events))
             self._events_written += len(events)
         files.sync()
+        if self._lerobot is not None:
+            self._lerobot.flush()
         self.flush_times.append(time.monotonic())
 
     def _fail(self, reason: str) -> None:
@@ -297,16 +328,24 @@ class EpisodeRecorder:
         self._thread.join(timeout_s)
         if self._thread.is_alive() and self.error is None:
             self.error = f"recording to {self.log_dir}: the writer did not finish within {timeout_s:g} s"
-        complete, episode = False, None
+        complete, episode, lerobot = False, None, None
         if self.error is None:
             self.meta.update(complete=True, closed_unix=time.time(), rows=dict(self.rows), dropped=dict(self.dropped))
             try:
                 self.files.write_meta(self.meta)
                 complete = True
-                episode = self._write_episode()
+                if self.training_format != "lerobot":
+                    episode = self._write_episode()
+                if self._lerobot is not None:
+                    finished, self._lerobot = self._lerobot.finish(), None
+                    lerobot = None if finished is None else finished.describe(self.folder)
             except (OSError, ValueError) as e:  # the log is complete; the training episode could not be written
                 self.error = f"recording to {self.log_dir} failed: {e}"
-        self._result = RecordResult(self.log_dir, episode, complete, dict(self.rows), dict(self.dropped), self.error)
+        if self._lerobot is not None:  # the writer failed or was cut off: the dataset stays as it was
+            self._lerobot.abort()
+            self._lerobot = None
+        self._result = RecordResult(self.log_dir, episode, complete, dict(self.rows), dict(self.dropped), self.error,
+                                    lerobot)
         return self._result
 
     def _write_episode(self) -> Path | None:

@@ -22,3 +22,22 @@ if ! .venv-openpi/bin/python -c "import openpi_client.websocket_client_policy" 2
   [ -x .venv-openpi/bin/python ] || "$PYTHON" -m venv .venv-openpi
   .venv-openpi/bin/python -m pip --disable-pip-version-check -q install openpi-client==0.1.2 typing_extensions
 fi
+# The real lerobot in a venv of its own (lerobot 0.4.4 pins torch < 2.11 and pulls in much it does not need to read or
+# write a dataset): the reader of what the project writes and the writer of a dataset it did not, in the tests
+# (tests/test_lerobot_dataset.py runs tests/lerobot_side/check.py with it). The project's torch pair first (local
+# wheels), lerobot without its dependencies, then what LeRobotDataset needs for reading and writing; pip reports
+# lerobot's unmet pins (torch, torchcodec, wandb, ...) as conflicts and carries on. About 2 minutes on a fresh machine.
+if ! .venv-lerobot/bin/python -c "from lerobot.datasets.lerobot_dataset import LeRobotDataset" 2>/dev/null; then
+  [ -x .venv-lerobot/bin/python ] || "$PYTHON" -m venv .venv-lerobot
+  LRPIP=".venv-lerobot/bin/python -m pip --disable-pip-version-check -q"
+  $LRPIP install torch==2.14.1 torchvision==0.29.1
+  $LRPIP install --no-deps lerobot==0.4.4
+  if ! $LRPIP install "datasets>=4.0,<5" "huggingface-hub<0.36" "av>=15,<16" pandas "draccus==0.10.0" termcolor \
+      "packaging>=24.2,<26" "accelerate>=1.10,<2" "jsonlines>=4,<5" "einops>=0.8,<0.9" "deepdiff>=7,<9" \
+      >.venv-lerobot/pip.log 2>&1; then
+    cat .venv-lerobot/pip.log >&2
+    exit 1
+  fi
+  grep -v "^lerobot .* requires\|dependency resolver does not currently\|^WARNING: Location" .venv-lerobot/pip.log >&2 || true
+  .venv-lerobot/bin/python -c "from lerobot.datasets.lerobot_dataset import LeRobotDataset"
+fi

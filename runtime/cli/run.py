@@ -1,5 +1,5 @@
-"""`cogact-run --robot NAME|PATH --instruction TEXT [--policy ...] [--duration S] [--record DIR] [--view [URL]]
-[--view-save FILE.rrd]`."""
+"""`cogact-run --robot NAME|PATH --instruction TEXT [--policy ...] [--duration S] [--record DIR
+[--record-format npz|lerobot|both]] [--view [URL]] [--view-save FILE.rrd]`."""
 
 from __future__ import annotations
 
@@ -21,6 +21,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override policy.precision of an in-process model (policy/inference_precision.py)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until the task is done, or Ctrl-C; a sim profile's sim.episode_s)")
     p.add_argument("--record", default=None, help="write an episode log to this folder")
+    p.add_argument("--record-format", choices=("npz", "lerobot", "both"), default="npz",
+                   help="the training episode --record adds at a clean close: npz (episode_XXXX.npz, default), lerobot "
+                        "(an episode of the LeRobotDataset v3.0 rooted at the folder), or both")
     p.add_argument("--view", nargs="?", const="spawn", default=None, metavar="URL",
                    help="stream the run to the rerun viewer (the view extra): spawned here, or the one at URL "
                         "(rerun+http://HOST:9876/proxy)")
@@ -39,6 +42,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _record_format_problem(args: argparse.Namespace, cfg) -> str | None:
+    """--record-format lerobot / both: needs --record, a real-time session, and a folder whose dataset (if any)
+    this robot's episodes fit; the session's recorder then writes it (runtime/recorder.py, training_format)."""
+    if not args.record:
+        return f"--record-format {args.record_format} needs --record DIR"
+    if args.sim_time:
+        return (f"--record-format {args.record_format} is for real-time sessions; for simulated time use "
+                "`cogact-demos --format lerobot`")
+    from policy.lerobot_format.live import check_dataset_folder
+
+    try:
+        check_dataset_folder(args.record, {"policy_period_s": cfg.rates.policy_period_s,
+                                           "rotation": cfg.policy.rotation, "robot": cfg.name},
+                             len(cfg.velocity_limits()))
+    except (ValueError, OSError) as e:
+        return f"--record {args.record} (LeRobot dataset): {e}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     watch_lifeline()  # when a test or a supervisor started this process: die with it
     args = build_parser().parse_args(argv)
@@ -54,6 +76,11 @@ def main(argv: list[str] | None = None) -> int:
             check_record_folder(args.record)
         except RecordFolderError as e:
             print(f"cogact-run: {e}", file=sys.stderr)
+            return ExitCode.BAD_CONFIG
+    if args.record_format != "npz":
+        problem = _record_format_problem(args, loaded.config)
+        if problem:
+            print(f"cogact-run: {problem}", file=sys.stderr)
             return ExitCode.BAD_CONFIG
     if args.view is not None or args.view_save is not None:  # before anything starts, like --record
         from runtime.viewer.rerun_log import ViewerError, check_view_options

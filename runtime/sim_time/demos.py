@@ -2,6 +2,7 @@
 
     cogact-demos --robot realman_sim --out DIR [--episodes 100] [--seed 0] [--instructions all | "TEXT; TEXT"]
                  [--workers 2] [--max-seconds 45] [--latency-ms 50] [--image-size 224] [--no-randomize] [--append]
+                 [--format npz | lerobot]
 
 Episode i (i = 0 .. episodes-1) uses scene seed `seed + i` (the layout of 4 blocks, 2 plates, 2 cups and a basket)
 and instruction i mod n of the list, so every instruction gets its share; `all` is every instruction the scenes
@@ -15,9 +16,11 @@ through the believed hand-eye calibration, plus the gripper) and the observation
 
 Only successful episodes are kept (the simulator's task check, held for half a second), written as
 DIR/episode_NNNN.npz by policy/episodes.py's save_episode (what `cogact-train --episodes DIR` reads), in the order
-of i, so the same command writes the same files. DIR/demos.json lists every attempt (seed, instruction, success,
-steps, simulated seconds, variation) and the expert's own success rate, overall and per instruction, which is also
-printed. Episodes run in --workers processes at once, with a progress bar.
+of i, so the same command writes the same files; with --format lerobot, as episodes of a LeRobotDataset v3.0 rooted
+at DIR instead (policy/lerobot_format: the action, the camera as an H.264 video, the instruction as the task; what
+`cogact-train --dataset DIR` and LeRobot read), each added as it arrives. DIR/demos.json lists every attempt (seed,
+instruction, success, steps, simulated seconds, variation) and the expert's own success rate, overall and per
+instruction, which is also printed. Episodes run in --workers processes at once, with a progress bar.
 """
 
 from __future__ import annotations
@@ -77,6 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--instructions", default="all", help='"all" or instructions separated by ";"')
     add_episode_options(p)
     p.add_argument("--append", action="store_true", help="add to a folder that already holds episodes")
+    p.add_argument("--format", choices=("npz", "lerobot"), default="npz",
+                   help="episode_NNNN.npz files (default), or a LeRobotDataset v3.0 rooted at --out")
     return p
 
 
@@ -104,10 +109,28 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         return fail(str(e))
     out = Path(args.out)
-    first = next_index(out)
-    if first and not args.append:
-        return fail(f"{out} already holds episodes (up to episode_{first - 1:04d}.npz): pass --append (and another "
-                    "--seed), or another --out")
+    dataset = None
+    if args.format == "lerobot":  # the dataset is opened (and checked) before any episode runs
+        from policy.lerobot_format.live import open_dataset
+
+        try:
+            dataset = open_dataset(out, {"policy_period_s": cfg.rates.policy_period_s, "rotation": cfg.policy.rotation,
+                                         "robot": cfg.name}, None)
+        except (ValueError, OSError) as e:
+            return fail(f"--out {out} (LeRobot dataset): {e}")
+        first = dataset.num_episodes()
+        shape = dataset.camera_shape()
+        if shape is not None and shape != (args.image_size, args.image_size):
+            return fail(f"--image-size {args.image_size}: the LeRobot dataset in {out} holds {shape[1]}x{shape[0]} "
+                        "frames (one dataset has one camera size)")
+        if first and not args.append:
+            return fail(f"{out} already holds a LeRobot dataset of {first} episodes: pass --append (and another "
+                        "--seed), or another --out")
+    else:
+        first = next_index(out)
+        if first and not args.append:
+            return fail(f"{out} already holds episodes (up to episode_{first - 1:04d}.npz): pass --append (and another "
+                        "--seed), or another --out")
 
     from tqdm import tqdm
 
@@ -123,7 +146,12 @@ def main(argv: list[str] | None = None) -> int:
     with child_process.worker_pool(args.workers) as pool, tqdm(total=len(jobs), unit="ep", dynamic_ncols=True) as bar:
         for res in pool.imap(_episode, jobs):
             row = res["row"]
-            if res["episode"] is not None:
+            if res["episode"] is not None and dataset is not None:
+                ep = res["episode"]
+                done = dataset.write_episode(ep.actions, ep.instruction, ep.images, dict(ep.meta))
+                row["lerobot_episode"] = None if done is None else done.index
+                kept += 1
+            elif res["episode"] is not None:
                 path = save_episode(out, first + kept, res["episode"])
                 row["file"] = path.name
                 kept += 1
