@@ -3,19 +3,21 @@
 Every process the stack or its tests start (simulators, the franky-sim render worker, the mock Realman controller,
 policy servers, cogact-run in a test) goes through `spawn()` / `run()`, which add to subprocess.Popen:
 
-* **SCHED_OTHER.** The child is reset to SCHED_OTHER (priority 0) between fork and exec, whatever the forking
-  thread runs at: a simulator started by a thread that libfranka raised to SCHED_FIFO 99 would otherwise run every
-  one of its threads at FIFO 99, above the control loop (sched(7): policy and priority are inherited across fork).
+* **SCHED_OTHER.** Every child is forked by one launcher thread of the parent that runs SCHED_OTHER (priority 0),
+  whatever thread called `spawn()`: a simulator started by a thread that libfranka raised to SCHED_FIFO 99 would
+  otherwise run every one of its threads at FIFO 99, above the control loop (sched(7): policy and priority are
+  inherited across fork).
 * **Parent-death signal.** prctl(PR_SET_PDEATHSIG, SIGKILL) (prctl(2)): the kernel kills the child when its parent
-  dies, SIGKILL included. The signal is tied to the *thread* that forked, not the process: a child forked from a
-  short-lived thread would be killed when that thread ends. So it is set only when `spawn()` runs on the main
-  thread (whose end is the process's end); from any other thread the lifeline below is what remains.
+  dies, SIGKILL included. The signal is tied to the *thread* that forked, not the process; the launcher thread lives
+  as long as the process, so it holds for a child spawned from any thread. It is armed by runtime/child_exec.py, the
+  child's first program, which then execs the command (no Python code runs between fork and exec: a preexec_fn
+  in a threaded parent can hang the child on a lock another thread held at the fork).
 * **Lifeline pipe.** Each parent process keeps the write end of one pipe for its whole life (close-on-exec, so
   no child inherits it); every child gets the read end (fd number in $COGACT_LIFELINE_FD). When the parent dies,
   for any reason, the kernel closes the write end and the read end reports a hang-up. A Python entry point of the
   stack calls `watch_lifeline()` first thing: a daemon thread polls the read end and kills the process at hang-up.
-* **Race at start.** If the parent dies between fork and prctl, the child would miss the signal: the child checks
-  getppid() against the parent's pid after prctl and exits if they differ.
+* **Race at start.** If the parent dies between fork and prctl, the child would miss the signal: child_exec checks
+  getppid() against the parent's pid after prctl and exits (70) if they differ.
 * **Own process group** (`new_group=True`, the default): a Ctrl-C in the terminal reaches the stack's top process
   only, which then brakes the arm while its simulator still runs, and stops the simulator itself; `stop()` signals
   the child's whole group, so grandchildren in it (franky-sim's render worker) go too. The session is kept, so a
@@ -52,22 +54,68 @@ def _lifeline_read_fd() -> int:
         return _lifeline[1]
 
 
-def _child_setup(parent_pid: int, death_signal: bool, new_group: bool):
-    """What runs in the child between fork and exec (plain system calls only: no locks, no imports)."""
+CHILD_EXEC = os.path.join(os.path.dirname(os.path.abspath(__file__)), "child_exec.py")
 
-    def setup() -> None:
-        if new_group:
-            os.setpgid(0, 0)
+
+class _Launcher:
+    """One daemon thread, at SCHED_OTHER, that starts every child of this process.
+
+    A child inherits the scheduling of the thread that forks it, and its parent-death signal fires when that thread
+    ends: so every fork happens on this one thread, which lowers itself to SCHED_OTHER once (a thread raised to
+    SCHED_FIFO by a library, or the control loop's, never forks) and lives as long as the process."""
+
+    def __init__(self) -> None:
+        import queue
+
+        self._jobs: "queue.SimpleQueue" = queue.SimpleQueue()
+        self._pid = os.getpid()
+        threading.Thread(target=self._serve, name="child-launcher", daemon=True).start()
+
+    def _serve(self) -> None:
         try:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # also clears SCHED_RESET_ON_FORK
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # this thread only (Linux: 0 = caller)
         except OSError:
-            pass  # already SCHED_OTHER and not allowed to "change" it: nothing to undo
-        if death_signal:
-            _prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-        if os.getppid() != parent_pid:  # the parent died before the signal was armed
-            os._exit(70)
+            pass  # already SCHED_OTHER and not allowed to "change" it
+        while True:
+            args, kwargs, result = self._jobs.get()
+            try:
+                result.set_result(subprocess.Popen(*args, **kwargs))
+            except BaseException as e:  # noqa: BLE001 - raised in the caller's thread
+                result.set_exception(e)
 
-    return setup
+    def popen(self, *args, **kwargs) -> subprocess.Popen:
+        from concurrent.futures import Future
+
+        result: Future = Future()
+        self._jobs.put((args, kwargs, result))
+        return result.result()
+
+
+_launcher_lock = threading.Lock()
+_launcher: _Launcher | None = None
+
+
+def _the_launcher() -> _Launcher:
+    global _launcher
+    with _launcher_lock:
+        if _launcher is None or _launcher._pid != os.getpid():  # (re)made in a forked copy of this process
+            _launcher = _Launcher()
+        return _launcher
+
+
+def _check_executable(program: str, env: dict[str, str], cwd) -> None:
+    """FileNotFoundError / PermissionError as Popen raises them, before the child exists."""
+    import errno
+    import shutil
+
+    if os.sep in program:
+        path = program if os.path.isabs(program) or cwd is None else os.path.join(os.fspath(cwd), program)
+        if not os.path.exists(path):
+            raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), program)
+        if not os.access(path, os.X_OK):
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), program)
+    elif shutil.which(program, path=env.get("PATH", os.defpath)) is None:
+        raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), program)
 
 
 def spawn(cmd: Sequence[str], *, env: dict[str, str] | None = None, new_group: bool = True,
@@ -75,15 +123,19 @@ def spawn(cmd: Sequence[str], *, env: dict[str, str] | None = None, new_group: b
     """subprocess.Popen(cmd, ...) as a child of the stack: SCHED_OTHER, parent-death signal, lifeline, own group.
 
     `env` defaults to os.environ; `new_group=False` keeps the child in the caller's process group (a helper that
-    should be signalled together with its parent). Other keyword arguments go to Popen (no preexec_fn)."""
+    should be signalled together with its parent). Other keyword arguments go to Popen (no preexec_fn). The child
+    is forked by this process's launcher thread (SCHED_OTHER, alive as long as the process) and first runs
+    runtime/child_exec.py, which arms the parent-death signal and execs `cmd` (same pid)."""
     if {"preexec_fn", "start_new_session", "process_group"} & popen_kwargs.keys():
         raise TypeError("spawn() sets up the child itself: no preexec_fn / start_new_session / process_group")
+    cmd = [os.fspath(c) for c in cmd]
     read_fd = _lifeline_read_fd()
     child_env = dict(os.environ if env is None else env)
     child_env[LIFELINE_ENV] = str(read_fd)
-    on_main = threading.current_thread() is threading.main_thread()
-    return subprocess.Popen(list(cmd), env=child_env, pass_fds=(*pass_fds, read_fd),
-                            preexec_fn=_child_setup(os.getpid(), on_main, new_group), **popen_kwargs)
+    _check_executable(cmd[0], child_env, popen_kwargs.get("cwd"))
+    argv = [sys.executable, "-I", "-S", CHILD_EXEC, str(os.getpid()), "1", "--", *cmd]
+    return _the_launcher().popen(argv, env=child_env, pass_fds=(*pass_fds, read_fd),
+                                 process_group=0 if new_group else None, **popen_kwargs)
 
 
 def stop(proc: subprocess.Popen, timeout_s: float = 5.0, group: bool = True) -> int | None:

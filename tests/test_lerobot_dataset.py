@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
 import sys
 import textwrap
 from pathlib import Path
@@ -27,6 +26,7 @@ from policy.lerobot_format.action_map import ActionMap, ActionMapError, default_
 from policy.lerobot_format.reader import LeRobotReader
 from policy.lerobot_format.schema import ACTION_NAMES, CAMERA_KEY, INFO, LeRobotFormatError
 from policy.lerobot_format.writer import PARTIAL_DIR, DatasetWriter
+from runtime import child_process
 from runtime.contracts import JointState
 from runtime.recorder import EpisodeRecorder
 
@@ -38,9 +38,9 @@ YY, XX = np.mgrid[0:48, 0:64]
 
 
 def need_lerobot() -> Path:
-    ok = LEROBOT_PY.exists() and subprocess.run(
+    ok = LEROBOT_PY.exists() and child_process.run(
         [str(LEROBOT_PY), "-c", "import importlib.util as u, sys; sys.exit(u.find_spec('lerobot') is None)"],
-        capture_output=True).returncode == 0
+        capture_output=True, timeout=60).returncode == 0
     if not ok:
         why = f"the real lerobot is not installed in {LEROBOT_PY.parent.parent} (run scripts/setup.sh)"
         if os.environ.get("CI") == "true":
@@ -52,7 +52,7 @@ def need_lerobot() -> Path:
 def lerobot_side(*args: str) -> dict:
     py = need_lerobot()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    proc = subprocess.run([str(py), str(SIDE), *args], capture_output=True, text=True, env=env, timeout=300)
+    proc = child_process.run([str(py), str(SIDE), *args], capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr[-4000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -102,8 +102,8 @@ def both_ways(tmp_path_factory):
     rec = base / "rec"
     record_session(rec, "pick the red block", 40)
     record_session(rec, "put it in the basket", 200)
-    crash = subprocess.run([sys.executable, "-c", CRASH, str(rec)], cwd=ROOT, capture_output=True,
-                           env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    crash = child_process.run([sys.executable, "-c", CRASH, str(rec)], cwd=ROOT, capture_output=True,
+                              env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
     assert crash.returncode == -signal.SIGKILL, crash.stderr.decode()[-2000:]
     assert any((rec / PARTIAL_DIR).iterdir())  # the killed episode's files, outside what readers look at
     out = lerobot_side("--read", str(rec), "--frames-out", str(base / "frames.npz"), "--make", str(base / "made"))
@@ -151,7 +151,7 @@ def test_a_dataset_lerobot_wrote_is_trained_on_through_a_declared_mapping(both_w
     assert made["codec"] == "av1"  # lerobot's default codec, not the one this project writes
     spec = "ee_delta[0:3]=xyz,ee_delta[3:6]=axis_angle,grip[closed]=gripper@1:0"
     out = tmp_path / "run"
-    proc = subprocess.run([str(BIN / "cogact-train"), "--dataset", str(made_root), "--action-map", spec,
+    proc = child_process.run([str(BIN / "cogact-train"), "--dataset", str(made_root), "--action-map", spec,
                            "--image-key", "observation.images.top", "--output", str(out), "--small-model", "new",
                            "--image-size", "32", "--steps", "2", "--batch-size", "4", "--repeats", "1",
                            "--precision", "fp32", "--no-progress", "--threads", "1"],
@@ -299,7 +299,7 @@ def test_record_format_lerobot_is_refused_where_it_cannot_work(tmp_path, capsys)
 def test_cogact_demos_writes_a_lerobot_dataset_that_lerobot_reads(tmp_path):
     need_lerobot()
     out = tmp_path / "demos"
-    proc = subprocess.run([str(BIN / "cogact-demos"), "--robot", "realman_sim", "--out", str(out), "--episodes", "1",
+    proc = child_process.run([str(BIN / "cogact-demos"), "--robot", "realman_sim", "--out", str(out), "--episodes", "1",
                            "--workers", "1", "--image-size", "64", "--max-seconds", "30", "--format", "lerobot"],
                           capture_output=True, text=True, timeout=300,
                           env=dict(os.environ, PYTHONPATH=str(ROOT), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl")))
