@@ -3,7 +3,10 @@
 Prints, in microseconds (median / p99):
 1. per-stage time of ``MotionController.tick`` on a tracking run (kinematic loop: the measured state is the previous
    command): frames + target (per policy step), IK, filter (servo + Jacobian + QP), ruckig, braking check, guard,
-   whole tick; for IK every 1, 2 and 5 ticks;
+   whole tick; for IK every 1, 2 and 5 ticks. IK every tick is also run, in the same run and alternating with it, on
+   the motion core of ``--baseline`` (default ``BASELINE_COMMIT``, the code before the tick was optimized; its
+   ``runtime/`` is taken from this checkout's git history and run in a subprocess), with the ratio per stage, next
+   to the figures issue 15 recorded for that commit; the machine's load average is printed before and after;
 2. the safety filter's QP alone with its constraints active, for each backend (osqp, daqp, qpsolvers:osqp,
    qpsolvers:daqp), with the ratio to osqp;
 3. the placo IK step with and without the self-collision constraint;
@@ -16,11 +19,26 @@ Timings depend on the machine's load: compare only numbers printed by the same r
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
+from io import BytesIO
+from pathlib import Path
 
 import numpy as np
 
+from runtime import child_process
 from runtime.contracts import JointState
+
+#: the motion core before the control tick was optimized (issue 15, item 3)
+BASELINE_COMMIT = "b52179f"
+#: the whole tick (IK every tick) at BASELINE_COMMIT as issue 15 recorded it, on both sim arms
+BASELINE_RECORDED = "tick median 143-147 us, p99 238-247 us (franka_sim and realman_sim, IK every tick)"
+STAGE_NAMES = ("frames", "target", "ik", "filter", "ruckig", "stop_check", "guard", "tick")
 
 
 def _us(a) -> str:
@@ -61,16 +79,122 @@ def run_tracking(cfg, kin, ticks: int, control_hz: float | None = None, **kw):
     return ctrl
 
 
-def stage_table(cfg, kin, ticks: int) -> None:
-    print(f"\n1. controller stages, {ticks} ticks at {cfg.rates.control_hz:.0f} Hz (median / p99, us)")
-    names = ("frames", "target", "ik", "filter", "ruckig", "stop_check", "guard", "tick")
-    print("   ik_every " + "".join(f"{n:>19}" for n in names))
-    for n_ik in (1, 2, 5):
+def load_average() -> str:
+    """The 1, 5 and 15 minute load averages and the CPU count: how busy the machine was while it measured."""
+    from runtime.bench_machine import load_average as averages
+
+    one, five, fifteen = averages()
+    return f"load average {one:.2f} / {five:.2f} / {fifteen:.2f} (1 / 5 / 15 min) on {os.cpu_count()} CPUs"
+
+
+def baseline_tree(commit: str, dest: str) -> str:
+    """Extract ``runtime/`` at ``commit`` from the git history of the checkout this file is in, into ``dest``;
+    returns the folder to put on PYTHONPATH. Raises RuntimeError (with git's reason) if that is not possible."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        out = child_process.run(["git", "-C", str(root), "archive", "--format=tar", commit, "runtime"],
+                                capture_output=True, check=True, timeout=60)
+    except (OSError, subprocess.SubprocessError) as e:
+        why = getattr(e, "stderr", b"") or b""
+        raise RuntimeError(f"cannot take runtime/ at {commit} from git: {why.decode().strip() or e}") from None
+    with tarfile.open(fileobj=BytesIO(out.stdout)) as tar:
+        if hasattr(tarfile, "data_filter"):  # Python >= 3.11.4: refuse links and paths out of dest
+            tar.extractall(dest, filter="data")
+        else:  # pragma: no cover - git's own archive of this repository
+            tar.extractall(dest)
+    return dest
+
+
+#: run in a subprocess on the baseline tree: only the API every version of this module has had
+_BASELINE_RUN = """
+import json, sys
+import runtime
+from runtime.bench_control import run_tracking
+from runtime.config.load import load_robot_config
+from runtime.kinematics import ArmKinematics
+assert runtime.__file__.startswith(sys.argv[1]), runtime.__file__
+cfg = load_robot_config(sys.argv[2]).config
+kin = ArmKinematics.from_model(cfg.robot.model)
+run_tracking(cfg, kin, int(sys.argv[4]))  # warm-up, as in this process
+ctrl = run_tracking(cfg, kin, int(sys.argv[3]))
+json.dump({n: ctrl.timer.samples_us(n).tolist() for n in sys.argv[5:]}, sys.stdout)
+"""
+WARMUP_TICKS = 200
+
+
+def baseline_samples(tree: str, robot: str, ticks: int) -> dict[str, np.ndarray]:
+    """Stage durations (us) of one ``run_tracking`` (IK every tick) on the motion core in ``tree``."""
+    env = dict(os.environ, PYTHONPATH=tree)
+    args = [tree, robot, str(ticks), str(WARMUP_TICKS), *STAGE_NAMES]
+    out = child_process.run([sys.executable, "-c", _BASELINE_RUN, *args],
+                            cwd=tree, env=env, capture_output=True, text=True, check=True, timeout=600)
+    return {n: np.asarray(v) for n, v in json.loads(out.stdout).items()}
+
+
+def _ratio(new: np.ndarray, base: np.ndarray) -> str:
+    """median and p99 of ``new`` over those of ``base``."""
+    if new.size == 0 or base.size == 0:
+        return "      -"
+    return f"x{np.median(new) / np.median(base):5.2f} / x{np.percentile(new, 99) / np.percentile(base, 99):5.2f}"
+
+
+def _row(ik_every: int | str, code: str, cells, note: str = "") -> None:
+    print(f"   {ik_every!s:>8} {code:<8}" + "".join(f"{c:>19}" for c in cells) + (f"   {note}" if note else ""))
+
+
+def _pooled(runs: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
+    return {n: np.concatenate(v) if v else np.zeros(0) for n, v in runs.items()}
+
+
+def stage_table(cfg, kin, ticks: int, baseline: str | None = BASELINE_COMMIT, rounds: int = 3,
+                robot: str | None = None) -> None:
+    """Section 1. With ``baseline`` (a commit), IK every tick runs ``rounds`` times on the baseline's motion core
+    (``robot``: the name or absolute YAML path it loads) and on this one, alternating so that both see the same
+    load; each row pools its rounds."""
+    print(f"\n1. controller stages, {ticks} ticks at {cfg.rates.control_hz:.0f} Hz (median / p99, us); "
+          f"{load_average()}")
+    _row("ik_every", "code", STAGE_NAMES)
+    base: dict[str, list[np.ndarray]] = {n: [] for n in STAGE_NAMES}
+    new: dict[str, list[np.ndarray]] = {n: [] for n in STAGE_NAMES}
+    qp = 0
+    run_tracking(cfg, kin, WARMUP_TICKS)
+    with tempfile.TemporaryDirectory(prefix="cogact-bench-baseline-") as tmp:
+        tree, why_not = None, "none asked for"
+        if baseline:
+            try:
+                tree = baseline_tree(baseline, tmp)
+            except RuntimeError as e:
+                why_not = str(e)
+        for _ in range(rounds if tree else 1):
+            if tree:
+                try:
+                    for n, a in baseline_samples(tree, robot or cfg.name, ticks).items():
+                        base[n].append(a)
+                except (subprocess.SubprocessError, ValueError) as e:
+                    tree, why_not = None, f"the {baseline} run failed: {getattr(e, 'stderr', '') or e}"[-400:]
+                    base = {n: [] for n in STAGE_NAMES}
+            ctrl = run_tracking(cfg, kin, ticks)
+            qp += ctrl.filter.qp_solves
+            for n in STAGE_NAMES:
+                new[n].append(ctrl.timer.samples_us(n))
+    before, now = _pooled(base), _pooled(new)
+    runs = len(new["tick"])
+    if tree:
+        _row(1, baseline[:8], [_us(before[n]) for n in STAGE_NAMES], "before (same run, in a subprocess)")
+    _row(1, "now", [_us(now[n]) for n in STAGE_NAMES], f"QP ran on {100.0 * qp / (runs * ticks):.1f} % of ticks")
+    if tree:
+        _row(1, "ratio", [_ratio(now[n], before[n]) for n in STAGE_NAMES], "now / before (median / p99)")
+        print(f"   (IK every tick: {runs} runs of {ticks} ticks on each motion core, alternating)")
+    else:
+        print(f"   (no same-run baseline: {why_not})")
+    print(f"   {BASELINE_COMMIT} as recorded in issue 15: {BASELINE_RECORDED}")
+    for n_ik in (2, 5):
         ctrl = run_tracking(cfg, kin, ticks, ik_every=n_ik)
-        row = "".join(f"{_us(ctrl.timer.samples_us(n)):>19}" for n in names)
-        print(f"   {n_ik:8d} {row}   QP ran on {100.0 * ctrl.filter.qp_solves / ticks:.1f} % of ticks")
+        _row(n_ik, "now", [_us(ctrl.timer.samples_us(n)) for n in STAGE_NAMES],
+             f"QP ran on {100.0 * ctrl.filter.qp_solves / ticks:.1f} % of ticks")
     print("   (frames/target: per policy step; ik: goal interpolation + one placo QP step (0 on skipped ticks);")
     print("    filter: servo velocity + TCP Jacobian + QP; ruckig: one update; stop_check: brake trajectory + FK)")
+    print(f"   {load_average()}")
 
 
 def filter_table(cfg, kin, n: int) -> None:
@@ -205,6 +329,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--skip-loop", action="store_true")
     ap.add_argument("--loads", default="0,2", help="comma-separated numbers of competing CPU-bound processes")
     ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority of the real-time rows")
+    ap.add_argument("--baseline", default=BASELINE_COMMIT,
+                    help="git commit whose motion core runs beside this one in section 1 ('' for none)")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating baseline / current runs in section 1")
+    ap.add_argument("--stages-only", action="store_true", help="section 1 only")
     args = ap.parse_args(argv)
 
     from runtime.config.load import load_robot_config
@@ -213,7 +341,11 @@ def main(argv: list[str]) -> int:
     cfg = load_robot_config(args.robot).config
     kin = ArmKinematics.from_model(cfg.robot.model)
     print(f"cogact-bench control: {cfg.name} ({cfg.robot.model}), control {cfg.rates.control_hz:.0f} Hz")
-    stage_table(cfg, kin, args.ticks)
+    looks_like_path = "/" in args.robot or args.robot.endswith((".yaml", ".yml"))
+    robot = str(Path(args.robot).resolve()) if looks_like_path else args.robot  # for the baseline's subprocess
+    stage_table(cfg, kin, args.ticks, args.baseline or None, max(1, args.rounds), robot)
+    if args.stages_only:
+        return 0
     filter_table(cfg, kin, 500)
     ik_table(cfg, kin, 1000)
     if not args.skip_loop:

@@ -24,6 +24,8 @@ from runtime.robots.models import ARM_JOINT_NAMES, GRIPPER_JOINT_NAMES, mjcf_pat
 
 __all__ = ["ArmKinematics", "urdf_path", "mjcf_path", "ARM_JOINT_NAMES", "GRIPPER_JOINT_NAMES"]
 
+_sum = np.add.reduce  # ndarray.sum() minus numpy's Python-level wrapper (same pairwise summation, same result)
+
 
 class ArmKinematics:
     """Forward kinematics and Jacobians of one 7-DoF arm (gripper joints locked). Not thread-safe: one per thread."""
@@ -37,6 +39,8 @@ class ArmKinematics:
             raise ValueError(f"{urdf}: expected arm joints {ARM_JOINT_NAMES} (+ gripper), missing {missing}, "
                              f"nq after locking the gripper = {self.model.nq}")
         self.data: pin.Data = self.model.createData()
+        self._nq = int(self.model.nq)
+        self._shape = (self._nq,)
         self.name = model_name or full.name
         self.tcp_frame = tcp_frame
         self._tcp_id = self.frame_id(tcp_frame)
@@ -55,7 +59,7 @@ class ArmKinematics:
 
     @property
     def dof(self) -> int:
-        return int(self.model.nq)
+        return self._nq
 
     def frame_id(self, frame: str) -> int:
         if not self.model.existFrame(frame):
@@ -65,9 +69,9 @@ class ArmKinematics:
 
     def _check(self, q) -> np.ndarray:
         q = np.asarray(q, dtype=float)
-        if q.shape != (self.dof,):
+        if q.shape != self._shape:
             raise ValueError(f"q must have shape ({self.dof},), got {q.shape}")
-        if not math.isfinite(q.sum()):  # NaN or +-inf anywhere makes the sum non-finite (cheaper than isfinite().all())
+        if not math.isfinite(_sum(q)):  # NaN or +-inf anywhere makes the sum non-finite (cheaper than isfinite().all())
             raise ValueError(f"q must be finite, got {q}")
         return q
 
@@ -97,6 +101,44 @@ class ArmKinematics:
         jac = pin.computeFrameJacobian(self.model, self.data, q, self._tcp_id, pin.LOCAL_WORLD_ALIGNED)
         # computeFrameJacobian ran forwardKinematics and placed the frame's parent joint; place the frame itself
         return pin.updateFramePlacement(self.model, self.data, self._tcp_id).homogeneous, jac
+
+    def tcp_positions(self, Q) -> np.ndarray:
+        """TCP positions (m x 3, base frame) of the m configurations in the rows of Q (m x 7): ``fk(Q[i])[:3, 3]``,
+        with Q checked once (shape, finite) rather than row by row."""
+        Q = self._check_rows(Q)
+        P = np.empty((Q.shape[0], 3))
+        self._place_tcps(Q, P, 0)
+        return P
+
+    def pose_and_tcp_positions(self, Q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(T, J, P)``: ``fk_and_jacobian(Q[0])`` and ``tcp_positions(Q)``, with one check of Q and one kinematics
+        pass per row (a path of configurations of which the first also needs its Jacobian)."""
+        Q = self._check_rows(Q)
+        if Q.shape[0] == 0:
+            raise ValueError("Q needs at least one row")
+        jac = pin.computeFrameJacobian(self.model, self.data, Q[0], self._tcp_id, pin.LOCAL_WORLD_ALIGNED)
+        T = pin.updateFramePlacement(self.model, self.data, self._tcp_id).homogeneous
+        P = np.empty((Q.shape[0], 3))
+        P[0] = T[:3, 3]
+        self._place_tcps(Q, P, 1)
+        return T, jac, P
+
+    def _check_rows(self, Q) -> np.ndarray:
+        """Q as an (m, 7) float array of finite numbers (ValueError otherwise)."""
+        Q = np.asarray(Q, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != self._nq:
+            raise ValueError(f"Q must have shape (m, {self.dof}), got {Q.shape}")
+        if not math.isfinite(_sum(Q, axis=None)):
+            raise ValueError(f"Q must be finite, got {Q}")
+        return Q
+
+    def _place_tcps(self, Q: np.ndarray, P: np.ndarray, start: int) -> None:
+        """P[i] = the TCP position of Q[i] for i >= start (Q already checked)."""
+        model, data, fid = self.model, self.data, self._tcp_id
+        fk, place = pin.forwardKinematics, pin.updateFramePlacement
+        for i in range(start, Q.shape[0]):
+            fk(model, data, Q[i])
+            P[i] = place(model, data, fid).translation
 
     def within_limits(self, q, tol: float = 0.0) -> bool:
         q = self._check(q)

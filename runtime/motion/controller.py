@@ -42,14 +42,17 @@ from runtime.motion.frames import ActionFrame
 from runtime.motion.guard import FinalGuard
 from runtime.motion.ik import IKResult, PlacoIK
 from runtime.motion.safety_filter import FilterLimits, SafetyFilter
-from runtime.motion.smoothing import JointSmoother
+from runtime.motion.smoothing import JointSmoother, SmootherMode
 from runtime.motion.stop_check import StopCheck
 from runtime.motion.target import CartesianTarget, PoseInterpolator, TargetLimits
 from runtime.motion.timing import StageTimer
+from runtime.motion.vec import all_true
 from runtime.vendor_limits import arm_limits
 
 
 STOP_CHECK_BOX_MARGIN_M = 0.001
+
+_max = np.maximum.reduce  # ndarray.max() without numpy's Python-level wrapper (same result, NaN propagates)
 
 
 class Mode(str, enum.Enum):
@@ -129,6 +132,7 @@ class MotionController:
         self.guard = FinalGuard(lo, hi, v, a, j, self.dt)
 
         n = kinematics.dof
+        self._q_shape = (n,)
         self.q_ref = np.zeros(n)
         self._v_des = np.zeros(n)
         self._q_meas = np.zeros(n)
@@ -252,7 +256,7 @@ class MotionController:
         if d.shape != (6,):
             self._event("bad_action_shape", f"delta action needs 6 numbers, got shape {d.shape}", SafetyAction.REJECT, "policy_output", t)
             return
-        if not (np.isfinite(d)).all():
+        if not all_true(np.isfinite(d)):
             names = ("dx", "dy", "dz", "r1", "r2", "r3")
             bad = ", ".join(f"{names[i]}={d[i]}" for i in np.flatnonzero(~np.isfinite(d)))
             self._event("non_finite_action", f"action rejected, target kept: {bad}", SafetyAction.REJECT, "policy_output", t)
@@ -272,12 +276,17 @@ class MotionController:
 
     # ------------------------------------------------------------------------------------------------ control tick
     def _check_state(self, state: JointState, t: float) -> tuple[str, str] | None:
+        """(kind, sentence) of the first check the measured state fails - finite, fresh, following the command -
+        or None."""
         q = state.q
-        if not isinstance(q, np.ndarray) or q.shape != (self.kin.dof,) or not (np.isfinite(q)).all():
-            return "non_finite_state", f"measured joint state is not {self.kin.dof} finite angles: {q!r}"
+        err = math.nan
+        if isinstance(q, np.ndarray) and q.shape == self._q_shape:
+            err = float(_max(np.abs(q - self.smoother.q)))  # finite only if q is (inf and NaN propagate)
+        if not math.isfinite(err):
+            if not isinstance(q, np.ndarray) or q.shape != self._q_shape or not (np.isfinite(q)).all():
+                return "non_finite_state", f"measured joint state is not {self.kin.dof} finite angles: {q!r}"
         if not math.isfinite(state.t) or t - state.t > self.driver_silence_s:
             return "stale_joint_state", f"joint state is {t - state.t:.4f} s old (limit {self.driver_silence_s:.4f} s)"
-        err = float(np.max(np.abs(q - self.smoother.q)))
         if err > self.following_error_rad:
             return "following_error", f"measured joints {err:.4f} rad from the command (limit {self.following_error_rad:.4f})"
         return None
@@ -312,21 +321,22 @@ class MotionController:
                 st.ik_flags = res.flags
                 st.ik_position_error_m = res.position_error_m
                 st.ik_rotation_error_rad = res.rotation_error_rad
-                self._edge(
-                    "ik_unreachable",
-                    res.unreachable,
-                    f"target not reachable: best pose {res.position_error_m * 1e3:.1f} mm / "
-                    f"{res.rotation_error_rad:.3f} rad away",
-                    SafetyAction.CLAMP,
-                    "ik",
-                )
+                if res.unreachable or "ik_unreachable" in self._streaks:  # (the sentence only when it is logged)
+                    self._edge(
+                        "ik_unreachable",
+                        res.unreachable,
+                        f"target not reachable: best pose {res.position_error_m * 1e3:.1f} mm / "
+                        f"{res.rotation_error_rad:.3f} rad away",
+                        SafetyAction.CLAMP,
+                        "ik",
+                    )
             else:
                 self.q_ref = self.q_ref + self._v_des * self.dt
             self._tick_index += 1
             t_ik = time.perf_counter_ns()
             sm = self.smoother
             v_servo = sm.servo_velocity(self.q_ref, self._v_des)
-            T_c, J = self.kin.fk_and_jacobian(sm.q)
+            T_c, J = self.stop_check.kinematics_of(sm.q) or self.kin.fk_and_jacobian(sm.q)
             fr = self.filter.solve(sm.q, v_servo, T_c[:3, 3], J[:3], sm.dq)
             sm.release(fr.released)
             t_filter = time.perf_counter_ns()
@@ -342,7 +352,7 @@ class MotionController:
                            SafetyAction.CLAMP, "filter")
                 q0, dq0, ddq0 = sm.q, sm.dq, sm.ddq
                 res_r = sm.track_velocity(fr.v)
-                if sm.mode.value == "braking":
+                if sm.mode is SmootherMode.BRAKING:
                     self._event("ruckig_error", f"ruckig returned {res_r}", SafetyAction.BRAKE, "ruckig", t)
                     self._start_brake(f"ruckig returned {res_r}")
                 else:
@@ -373,12 +383,7 @@ class MotionController:
         if why is not None:
             cmd = self._guard_fallback(why, t)
         t_end = time.perf_counter_ns()
-        tm = self.timer
-        tm.record("ik", t_ik - t0)
-        tm.record("filter", t_filter - t_ik)
-        tm.record("ruckig", t_ruckig - t_filter)
-        tm.record("guard", t_end - t_ruckig)
-        tm.record("tick", t_end - t0)
+        self.timer.record_tick(t0, t_ik, t_filter, t_ruckig, t_end)
         st.last_command_t = t
         return cmd
 

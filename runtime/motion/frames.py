@@ -38,6 +38,9 @@ RotationConvention = Literal["rpy", "axis_angle"]
 #: |cos(pitch)| below this is treated as gimbal lock when reading Euler angles back from a matrix
 GIMBAL_EPS = 1e-9
 
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
+
 
 # ------------------------------------------------------------------------------------------------ Euler (rpy)
 def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -88,7 +91,11 @@ def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
 
     The coefficients use their Taylor series below t = 1e-4 so the small-angle limit ``R = I + W`` is exact.
     """
-    wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
+    return rotvec_xyz_to_matrix(float(w[0]), float(w[1]), float(w[2]))
+
+
+def rotvec_xyz_to_matrix(wx: float, wy: float, wz: float) -> np.ndarray:
+    """:func:`rotvec_to_matrix` of the rotation vector ``(wx, wy, wz)`` given as three floats."""
     t2 = wx * wx + wy * wy + wz * wz
     if t2 < 1e-8:
         a = 1.0 - t2 / 6.0
@@ -97,8 +104,8 @@ def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
         t = math.sqrt(t2)
         a = math.sin(t) / t
         b = (1.0 - math.cos(t)) / t2
-    W = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
-    return np.eye(3) + a * W + b * (W @ W)
+    W = np.array([0.0, -wz, wy, wz, 0.0, -wx, -wy, wx, 0.0]).reshape(3, 3)
+    return _EYE3 + a * W + b * (W @ W)
 
 
 def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
@@ -129,11 +136,13 @@ def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle(R: np.ndarray) -> float:
-    """The angle of a rotation matrix, in [0, pi] (robust at both ends via atan2)."""
-    c = (float(R[0, 0] + R[1, 1] + R[2, 2]) - 1.0) * 0.5
-    s = 0.5 * math.sqrt(
-        float((R[2, 1] - R[1, 2]) ** 2 + (R[0, 2] - R[2, 0]) ** 2 + (R[1, 0] - R[0, 1]) ** 2)
-    )
+    """The angle of a rotation matrix, in [0, pi] (robust at both ends via atan2):
+    ``atan2(|vee(R - R^T)| / 2, (tr R - 1) / 2)``.
+
+    Read as Python floats first (one ``tolist``; nine numpy scalar reads cost more than the arithmetic)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    c = (r00 + r11 + r22 - 1.0) * 0.5
+    s = 0.5 * math.sqrt((r21 - r12) ** 2 + (r02 - r20) ** 2 + (r10 - r01) ** 2)
     return math.atan2(s, c)
 
 

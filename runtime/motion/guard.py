@@ -15,6 +15,17 @@ accepted command ``(q', dq', ddq')`` it requires, per joint i, with ``tol`` a sm
 ``check`` returns ``None`` or a sentence naming the field, the joint and the values. What to do about a violation is
 the controller's job (brake from the last good command; if the brake fails the check too, hold the last good
 position).
+
+Every rule is an "at most" test, so all of them are one comparison ``X <= L`` of a 7 x n table (a preallocated
+buffer filled in place: a handful of numpy calls instead of one call per rule and joint; NaN compares False, so a
+non-finite value fails it), with rows
+
+    X = [|q - q'|, |dq - dq'|, |ddq - ddq'|, |dq|, |ddq|, q_min - q, q - q_max]
+    L = [v dt,     a dt,       j dt,         v,    a,     0,         0        ]   (each with the tolerance)
+
+(``q >= q_min`` exactly when ``q_min - q <= 0``: a rounded difference keeps the sign of the exact one.) The first
+three rows apply once there is a previous command. Only a command that fails is examined rule by rule, for the
+sentence.
 """
 
 from __future__ import annotations
@@ -58,6 +69,14 @@ class FinalGuard:
         self._step_q = self.v_max * self.dt * k + abs_tol
         self._step_dq = self.a_max * self.dt * k + abs_tol
         self._step_ddq = self.j_max * self.dt * k + abs_tol
+        self._shape = (self.dof,)
+        z = np.zeros(self.dof)
+        self._L = np.vstack([self._step_q, self._step_dq, self._step_ddq, self._v, self._a, z, z])
+        self._X = np.empty_like(self._L)
+        self._ok = np.empty(self._L.shape, dtype=bool)
+        self._rows = tuple(self._X)  # views, made once
+        self._steps = self._X[:3]
+        self._X_now, self._L_now, self._ok_now = self._X[3:], self._L[3:], self._ok[3:]  # before any command
         self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.checked = 0
         self.violations = 0
@@ -82,51 +101,64 @@ class FinalGuard:
     def check(self, cmd: JointCommand) -> str | None:
         """``None`` if the command may be sent (and it becomes the previous command), else what is wrong."""
         self.checked += 1
-        why = self._why(cmd)
+        arrays = self._arrays(cmd)
+        if isinstance(arrays, str):
+            why: str | None = arrays
+        else:
+            why = None if self._fine(*arrays, cmd.gripper) else self._explain(*arrays, cmd.gripper)
         if why is None:
-            self._prev = (cmd.q.copy(), cmd.dq.copy(), cmd.ddq.copy())
+            q, dq, ddq = arrays
+            self._prev = (q.copy(), dq.copy(), ddq.copy())
         else:
             self.violations += 1
         return why
 
-    def _why(self, cmd: JointCommand) -> str | None:
-        n = self.dof
-        for name in ("q", "dq", "ddq"):
-            v = getattr(cmd, name)
-            if not isinstance(v, np.ndarray) or v.shape != (n,):
-                return f"command.{name} must be an array of {n} numbers, got {type(v).__name__} {getattr(v, 'shape', '')}"
-        if self._fine(cmd):
-            return None
-        return self._explain(cmd)
-
-    def _fine(self, cmd: JointCommand) -> bool:
-        """All rules at once (NaN compares False, so a non-finite value fails every inequality below)."""
+    def _arrays(self, cmd: JointCommand) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
+        """``(q, dq, ddq)`` as float64 arrays of ``dof`` numbers, or what is wrong with them."""
         q, dq, ddq = cmd.q, cmd.dq, cmd.ddq
-        ok = bool(
-            ((q >= self._q_lo) & (q <= self._q_hi)).all()
-            and (np.abs(dq) <= self._v).all()
-            and (np.abs(ddq) <= self._a).all()
-        )
-        if ok and self._prev is not None:
+        shape, f8 = self._shape, np.float64
+        if (
+            isinstance(q, np.ndarray) and isinstance(dq, np.ndarray) and isinstance(ddq, np.ndarray)
+            and q.shape == shape and dq.shape == shape and ddq.shape == shape
+            and q.dtype == f8 and dq.dtype == f8 and ddq.dtype == f8
+        ):
+            return q, dq, ddq  # what the controller sends
+        n = self.dof
+        out = []
+        for name, v in (("q", q), ("dq", dq), ("ddq", ddq)):
+            if not isinstance(v, np.ndarray) or v.shape != shape:
+                return f"command.{name} must be an array of {n} numbers, got {type(v).__name__} {getattr(v, 'shape', '')}"
+            if v.dtype.kind not in "biuf":
+                return f"command.{name} must be real numbers, got dtype {v.dtype}"
+            out.append(v.astype(float))
+        return out[0], out[1], out[2]
+
+    def _fine(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, g) -> bool:
+        """All rules at once: ``X <= L`` (module docstring), X written in place."""
+        r, sub, absolute = self._rows, np.subtract, np.abs
+        absolute(dq, out=r[3])
+        absolute(ddq, out=r[4])
+        sub(self._q_lo, q, out=r[5])
+        sub(q, self._q_hi, out=r[6])
+        if self._prev is None:
+            ok = np.count_nonzero(np.less_equal(self._X_now, self._L_now, out=self._ok_now)) == self._ok_now.size
+        else:
             pq, pdq, pddq = self._prev
-            ok = bool(
-                (np.abs(q - pq) <= self._step_q).all()
-                and (np.abs(dq - pdq) <= self._step_dq).all()
-                and (np.abs(ddq - pddq) <= self._step_ddq).all()
-            )
-        g = cmd.gripper
+            sub(q, pq, out=r[0])
+            sub(dq, pdq, out=r[1])
+            sub(ddq, pddq, out=r[2])
+            absolute(self._steps, out=self._steps)
+            ok = np.count_nonzero(np.less_equal(self._X, self._L, out=self._ok)) == self._ok.size
         if ok and g is not None:
             ok = isinstance(g, (int, float)) and math.isfinite(g) and 0.0 <= g <= 1.0
         return ok
 
-    def _explain(self, cmd: JointCommand) -> str | None:
+    def _explain(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, g) -> str | None:
         """The first rule the command breaks, in words."""
-        for name in ("q", "dq", "ddq"):
-            v = getattr(cmd, name)
+        for name, v in (("q", q), ("dq", dq), ("ddq", ddq)):
             if not (np.isfinite(v)).all():
                 i = int(np.flatnonzero(~np.isfinite(v))[0])
                 return f"command.{name}[{i}] is not finite ({v[i]})"
-        q, dq, ddq = cmd.q, cmd.dq, cmd.ddq
         bad = np.flatnonzero((q < self._q_lo) | (q > self._q_hi))
         if bad.size:
             i = int(bad[0])
@@ -154,7 +186,6 @@ class FinalGuard:
                         f"command.{name}[{i}] changed by {d[i]:.6f} {unit} in one tick of {self.dt * 1e3:.2f} ms; "
                         f"the limits allow {step[i]:.6f}"
                     )
-        g = cmd.gripper
         if g is not None and not (isinstance(g, (int, float)) and math.isfinite(g) and 0.0 <= g <= 1.0):
             return f"command.gripper = {g!r} must be a finite opening in [0, 1]"
         return None

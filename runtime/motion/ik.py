@@ -41,6 +41,12 @@ import numpy as np
 import placo
 
 from runtime.motion.frames import rotation_angle
+from runtime.motion.vec import all_true, any_true
+
+try:  # numpy's LU determinant kernel itself: np.linalg.det minus its Python argument checks (same result)
+    from numpy.linalg._umath_linalg import det as _det
+except ImportError:  # pragma: no cover - a numpy that moved its private kernels
+    _det = np.linalg.det
 
 #: "unreachable": the pose error (m, + 0.1 m/rad * rotation) fell by less than PROGRESS_M over STALL_TICKS solves
 PROGRESS_M = 1e-4
@@ -48,6 +54,15 @@ STALL_TICKS = 50
 
 ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
 GRIPPER_JOINTS = ("finger_joint1", "finger_joint2")
+
+
+def index_or_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """``idx`` as a slice when it is a run of consecutive indices (a slice reads a view, no gather), else itself."""
+    idx = np.asarray(idx, dtype=int)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
 
 def home_configuration(cfg) -> np.ndarray:
     """``cfg.robot.home_q`` or the model's default home (the one the MuJoCo scenes start at)."""
@@ -70,12 +85,19 @@ class IKResult:
 
     @property
     def flags(self) -> tuple[str, ...]:
+        if not (self.unreachable or self.at_joint_limit or self.speed_limited or self.near_singular):
+            return ()  # the common case, without building the tuple
         names = ("unreachable", "at_joint_limit", "speed_limited", "near_singular")
         return tuple(n for n in names if getattr(self, n))
 
 
 class PlacoIK:
-    """One placo robot + solver for one arm. Not thread-safe."""
+    """One placo robot + solver for one arm. Not thread-safe.
+
+    The placo robot's state is this object's: between calls it holds the arm at the last ``set_q`` (``solve`` ends
+    with one, at its result), with the kinematics updated there - so a seed equal to that configuration, bit for
+    bit (the controller's next seed usually is), needs no new kinematics pass. Move the robot only with ``set_q``.
+    """
 
     def __init__(
         self,
@@ -121,6 +143,8 @@ class PlacoIK:
             self.robot.set_velocity_limit(n, float(self.v_max[i]))
         # placo's configuration vector: 7 floating-base numbers (masked) then the joints in URDF order
         self._idx = np.array([7 + names.index(n) for n in ARM_JOINTS])
+        self._q_sel = index_or_slice(self._idx)  # the arm's entries of q to read (a slice: a view, no gather)
+        self._jac_cols = index_or_slice(6 + self._idx - 7)  # ... and its columns of a 6 x (6 + n) frame Jacobian
         self._q_full = self.robot.state.q.copy()
 
         s = self.solver = placo.KinematicsSolver(self.robot)
@@ -191,18 +215,24 @@ class PlacoIK:
         self.collision_pairs = pairs
 
     def set_q(self, q: np.ndarray) -> None:
-        self._q_full[self._idx] = q
+        self._q_full[self._idx] = q  # (numpy writes a 1-D index array faster than a slice)
         self.robot.state.q = self._q_full
         self.robot.update_kinematics()
 
+    def _move_to(self, q: np.ndarray) -> None:
+        """``set_q(q)``, unless the robot is there already (the kinematics are a function of the state alone)."""
+        if not all_true(self._q_full[self._q_sel] == q):
+            self.set_q(q)
+
     @property
     def q(self) -> np.ndarray:
-        return self.robot.state.q[self._idx]
+        """The arm joints of placo's state (a copy: ``robot.state.q`` is a view of placo's own vector)."""
+        return self.robot.state.q[self._q_sel].copy()
 
     # ------------------------------------------------------------------------------------------------ solve
     def solve(self, T_goal: np.ndarray, q_seed: np.ndarray) -> IKResult:
         """One bounded QP step from ``q_seed`` toward the TCP pose ``T_goal`` (4x4, base frame)."""
-        self.set_q(q_seed)
+        self._move_to(q_seed)
         self.frame_task.T_world_frame = T_goal
         lam = self.damping
         if self.manipulability < self.damping_w0:
@@ -227,8 +257,8 @@ class PlacoIK:
         d = T[:3, 3] - T_goal[:3, 3]
         ep = math.sqrt(float(d @ d))
         er = rotation_angle(T[:3, :3] @ T_goal[:3, :3].T)
-        speed_limited = bool((np.abs(q - q_seed) >= self._step_bound).any())
-        at_limit = bool(((q <= self._q_lo_flag) | (q >= self._q_hi_flag)).any())
+        speed_limited = any_true(np.abs(q - q_seed) >= self._step_bound)
+        at_limit = any_true((q <= self._q_lo_flag) | (q >= self._q_hi_flag))
         far = ep > self.pos_tol or er > self.rot_tol
         # stalled: the error has not dropped by PROGRESS_M for STALL_TICKS solves in a row
         err = ep + 0.1 * er
@@ -238,11 +268,11 @@ class PlacoIK:
         else:
             self._stall += 1
         stalled = self._stall >= STALL_TICKS
-        J = self.robot.frame_jacobian(self.tcp_frame, "local_world_aligned")[:, 6 + self._idx - 7]
-        w = math.sqrt(max(float(np.linalg.det(J @ J.T)), 0.0))  # Yoshikawa manipulability sqrt(det(J J^T))
+        J = self.robot.frame_jacobian(self.tcp_frame, "local_world_aligned")[:, self._jac_cols]
+        w = math.sqrt(max(float(_det(J @ J.T)), 0.0))  # Yoshikawa manipulability sqrt(det(J J^T))
         self.manipulability = w
         return IKResult(
-            q=np.array(q, dtype=float),
+            q=np.asarray(q, dtype=float),  # already a fresh array (the step, or a copy of the seed)
             position_error_m=ep,
             rotation_error_rad=er,
             unreachable=bool(failed or (far and stalled)),

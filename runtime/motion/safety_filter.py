@@ -51,7 +51,12 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from runtime.motion.vec import all_true, any_true
+
 N_TCP_ROWS = 3
+#: the "far from every limit / face" pre-tests compare the position itself with thresholds this much inside the
+#: exact ones (d > d_free, d the distance), so that passing them implies the exact test despite rounding
+FREE_GUARD = 1e-9
 #: a TCP found outside the filter's box (inside its margin) is brought back at up to this speed
 PULL_BACK_M_S = 0.05
 
@@ -225,19 +230,31 @@ class SafetyFilter:
         self._d_tcp_free = max(
             va / lim.damper_gain, va * va / (2.0 * lim.tcp_brake_accel) + va * float(np.max(lim.a_max / lim.j_max))
         ) + 1e-9
+        self._set_free_thresholds()
         self.v_prev = np.zeros(self.n)
         self.qp_solves = 0  # how often the solver ran (the rest took the clip shortcut)
+
+    def _set_free_thresholds(self) -> None:
+        """Positions strictly between these are far from every joint limit (TCP face): ``q_max - q > d_free`` and
+        ``q - q_min > d_free`` hold without computing the distances (``FREE_GUARD`` covers the rounding)."""
+        lim = self.limits
+        self._q_free_lo = lim.q_min + self._d_joint_free + FREE_GUARD
+        self._q_free_hi = lim.q_max - self._d_joint_free - FREE_GUARD
+        self._p_free_lo = self._box_lo + self._d_tcp_free + FREE_GUARD
+        self._p_free_hi = self._box_hi - self._d_tcp_free - FREE_GUARD
 
     def reset(self, v: np.ndarray | None = None) -> None:
         self.v_prev = np.zeros(self.n) if v is None else np.array(v, dtype=float)
 
     def joint_bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         lim = self.limits
+        if all_true(q > self._q_free_lo) and all_true(q < self._q_free_hi):
+            return self._neg_v, lim.v_max  # far from every limit: only the speed limit binds
         dt = lim.dt
         d_hi = lim.q_max - q
         d_lo = q - lim.q_min
-        if (d_hi > self._d_joint_free).all() and (d_lo > self._d_joint_free).all():
-            return self._neg_v, lim.v_max  # far from every limit: only the speed limit binds
+        if all_true(d_hi > self._d_joint_free) and all_true(d_lo > self._d_joint_free):
+            return self._neg_v, lim.v_max  # (the same, within FREE_GUARD of the thresholds)
         ub = np.minimum(np.minimum(lim.v_max, d_hi / dt), braking_speed(d_hi, self._a_brake, lim.j_max))
         lb = np.maximum(np.maximum(-lim.v_max, -d_lo / dt), -braking_speed(d_lo, self._a_brake, lim.j_max))
         # already past a limit (into the margin, after a stop): no further out; coming back is left to the servo
@@ -252,6 +269,7 @@ class SafetyFilter:
         lb_pos, ub_pos = self.joint_bounds(q)
         lb, ub = lb_pos, ub_pos
         released = None
+        maybe_empty = True  # whether some [lb_i, ub_i] may be empty (checked below)
         if dq_now is not None:
             # rate band: the velocity may move by a max(dt, a / j) per tick from the current one, so the smoother reaches it
             # within its jerk ramp and no joint's change is stretched far by time synchronization
@@ -259,20 +277,26 @@ class SafetyFilter:
             lb = np.maximum(lb_pos, dq_now - da)
             ub = np.minimum(ub_pos, dq_now + da)
             released = lb > ub
-            if (released).any():
+            maybe_empty = any_true(released)  # elsewhere lb <= ub: none is empty
+            if maybe_empty:
                 # too fast for the braking room already: the position bound wins, that joint brakes on its own
                 lb = np.where(released, lb_pos, lb)
                 ub = np.where(released, ub_pos, ub)
         k = lim.damper_gain
-        d_hi = self._box_hi - p_tcp
-        d_lo = p_tcp - self._box_lo
-        if (d_hi > self._d_tcp_free).all() and (d_lo > self._d_tcp_free).all():
-            uw, lw = self._v_tcp_hi, self._v_tcp_lo  # far from every face: only the TCP speed cap binds
-        else:
-            uw, lw = self._tcp_rows(d_hi, d_lo, k)
-        if (lb > ub + 1e-12).any():
+        far = all_true(p_tcp > self._p_free_lo) and all_true(p_tcp < self._p_free_hi)
+        if not far:
+            d_hi = self._box_hi - p_tcp
+            d_lo = p_tcp - self._box_lo
+            far = all_true(d_hi > self._d_tcp_free) and all_true(d_lo > self._d_tcp_free)
+        if maybe_empty and any_true(lb > ub + 1e-12):
             i = int(np.flatnonzero(lb > ub + 1e-12)[0])
             return self._infeasible(f"joint {i + 1}: velocity bounds [{lb[i]:.4f}, {ub[i]:.4f}] rad/s are empty")
+        if far:
+            # far from every face: only the TCP speed cap binds, and inside every face _solve_rows's adjustments
+            # (pull-back, closing the rows of faces already crossed) all leave the cap as it is
+            v_des = np.minimum(np.maximum(v_des, self._neg_v), lim.v_max)
+            return self._qp(v_des, Jv, np.minimum(lb, ub), ub, self._v_tcp_lo, self._v_tcp_hi, lb_pos, ub_pos, released)
+        uw, lw = self._tcp_rows(d_hi, d_lo, k)
         return self._solve_rows(v_des, Jv, p_tcp, lb, ub, lw, uw, d_hi, d_lo, k, lb_pos, ub_pos, released)
 
     def _tcp_rows(self, d_hi: np.ndarray, d_lo: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
@@ -283,8 +307,8 @@ class SafetyFilter:
     def _solve_rows(self, v_des, Jv, p_tcp, lb, ub, lw, uw, d_hi, d_lo, k, lb_pos, ub_pos, released) -> FilterResult:
         lim = self.limits
         lb = np.minimum(lb, ub)
-        v_des = np.minimum(np.maximum(v_des, -lim.v_max), lim.v_max)
-        outside = bool((d_hi < 0.0).any() or (d_lo < 0.0).any())
+        v_des = np.minimum(np.maximum(v_des, self._neg_v), lim.v_max)
+        outside = any_true(d_hi < 0.0) or any_true(d_lo < 0.0)
         if outside:
             # already outside a face (into the filter's margin): come back at up to PULL_BACK_M_S (the damper's
             # k |d| when closer); if the joints cannot, at least go no further out
@@ -296,7 +320,7 @@ class SafetyFilter:
                 return r
         uw = np.where(d_hi < 0.0, 0.0, uw)
         lw = np.where(d_lo < 0.0, 0.0, lw)
-        if (lw > uw + 1e-12).any():
+        if any_true(lw > uw + 1e-12):
             i = int(np.flatnonzero(lw > uw + 1e-12)[0])
             return self._infeasible(
                 f"TCP {'xyz'[i]} = {p_tcp[i]:.4f} m is outside the workspace by more than the filter can correct"
@@ -308,22 +332,22 @@ class SafetyFilter:
         # the TCP rows it is the optimum of the whole QP, and the solver is skipped (the common case)
         vc = np.minimum(np.maximum(v_des, lb), ub)
         tcp = Jv @ vc
-        if (tcp <= uw_).all() and (tcp >= lw).all():
+        if all_true(tcp <= uw_) and all_true(tcp >= lw):
             self.v_prev = vc
-            clipped = not np.array_equal(vc, v_des)
-            joint_active = clipped and bool((v_des < lb_pos - 1e-9).any() or (v_des > ub_pos + 1e-9).any())
+            clipped = not all_true(vc == v_des)
+            joint_active = clipped and (any_true(v_des < lb_pos - 1e-9) or any_true(v_des > ub_pos + 1e-9))
             return FilterResult(vc, True, clipped, joint_active, False, released=released)
         self.qp_solves += 1
         x, why = self._backend.solve(-v_des, Jv, lb, ub, lw, uw_)
-        if x is None or not (np.isfinite(x)).all():
+        if x is None or not all_true(np.isfinite(x)):
             return self._infeasible(why or "non-finite solution")
         v = np.minimum(np.maximum(x, lb), ub)  # exact on the simple bounds after the solver's tolerance
         tcp = Jv @ v
         excess = max(float(np.max(tcp - uw_)), float(np.max(lw - tcp)))
         if excess > self._tol:
             return self._infeasible(f"{self.solver_name} solution leaves the TCP constraint by {excess:.2e} m/s")
-        joint_active = bool((v_des < lb_pos - 1e-9).any() or (v_des > ub_pos + 1e-9).any())
-        ws_active = bool((Jv @ v_des > uw_ + 1e-9).any() or (Jv @ v_des < lw - 1e-9).any())
+        joint_active = any_true(v_des < lb_pos - 1e-9) or any_true(v_des > ub_pos + 1e-9)
+        ws_active = any_true(Jv @ v_des > uw_ + 1e-9) or any_true(Jv @ v_des < lw - 1e-9)
         self.v_prev = v
         return FilterResult(v, True, bool(np.max(np.abs(v - v_des)) > 1e-6), joint_active, ws_active, released=released)
 

@@ -37,6 +37,8 @@ import enum
 import numpy as np
 from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, RuckigError, Synchronization
 
+from runtime.motion.vec import all_true, any_true
+
 
 class SmootherMode(str, enum.Enum):
     TRACKING = "tracking"
@@ -73,6 +75,7 @@ class JointSmoother:
         self.v_max = np.asarray(v_max, dtype=float).copy()
         self.a_max = np.asarray(a_max, dtype=float).copy()
         self.j_max = np.asarray(j_max, dtype=float).copy()
+        self._neg_v_max = -self.v_max
         for name, a in (("velocity", self.v_max), ("acceleration", self.a_max), ("jerk", self.j_max)):
             if a.shape != (self.dof,) or not (np.isfinite(a)).all() or (a <= 0.0).any():
                 raise ValueError(f"ruckig {name} limits must be {self.dof} positive finite numbers, got {a}")
@@ -87,8 +90,11 @@ class JointSmoother:
         self._inp.max_jerk = self.j_max.tolist()
         # all joints reach their target velocities together: the joint-space direction (and the TCP path) holds
         self._inp.synchronization = Synchronization.Time
-        self._sync_key: int | None = 0
+        self._no_release = np.zeros(self.dof, dtype=bool)
+        self._sync_key: bytes = self._no_release.tobytes()  # the released-joint mask now set in ruckig (none)
         self._zeros = [0.0] * self.dof
+        # every target acceleration is zero (tracking and braking alike): set once, nothing else writes it
+        self._inp.target_acceleration = self._zeros
         self.q = np.zeros(self.dof)
         self.dq = np.zeros(self.dof)
         self.ddq = np.zeros(self.dof)
@@ -104,17 +110,16 @@ class JointSmoother:
         inp.current_position = self.q.tolist()
         inp.current_velocity = self.dq.tolist()
         inp.current_acceleration = self.ddq.tolist()
-        moving = bool((self.dq != 0.0).any() or (self.ddq != 0.0).any())
+        moving = any_true(self.dq != 0.0) or any_true(self.ddq != 0.0)
         self.mode = SmootherMode.BRAKING if moving else SmootherMode.HELD
         if moving:
             self._set_brake_input()
 
     def _set_brake_input(self) -> None:
         inp = self._inp
-        self._set_sync(np.zeros(self.dof, dtype=bool))  # every stop: all joints synchronized (the checked profile)
+        self._set_sync(self._no_release)  # every stop: all joints synchronized (the checked profile)
         inp.control_interface = ControlInterface.Velocity
         inp.target_velocity = self._zeros
-        inp.target_acceleration = self._zeros
 
     def _read_output(self) -> None:
         out = self._out
@@ -131,6 +136,8 @@ class JointSmoother:
         v, a, j = self.v_max, self.a_max, self.j_max
         v1 = v + a * a / (2.0 * j)
         self._far = v * a / j + v1 * v1 / (2.0 * a) + v1 * a / (2.0 * j) + 2.0 * v * self.dt + LIMIT_BUFFER_RAD
+        self._q_lo_far = self._q_lo + self._far  # q inside (q_lo_far, q_hi_far): no limit within any stop
+        self._q_hi_far = self._q_hi - self._far
 
     def stop_distance(self) -> np.ndarray:
         """Per joint, an upper bound on the distance a jerk-limited stop from the current (v, a) travels.
@@ -150,10 +157,8 @@ class JointSmoother:
         joint, to zero toward a joint limit once the stop distance reaches it."""
         # q_ref is the reference for the time of this tick's output, one dt after the current state
         v_t = dq_ref + self.position_gain * (q_ref - (self.q + self.dq * self.dt))
-        v_t = np.minimum(np.maximum(v_t, -self.v_max), self.v_max)
-        if self._q_hi is not None and not (
-            (self.q > self._q_lo + self._far).all() and (self.q < self._q_hi - self._far).all()
-        ):
+        v_t = np.minimum(np.maximum(v_t, self._neg_v_max), self.v_max)
+        if self._q_hi is not None and not (all_true(self.q > self._q_lo_far) and all_true(self.q < self._q_hi_far)):
             d = self.stop_distance() + 2.0 * np.abs(self.dq) * self.dt
             d_hi = np.where(self.dq > 0.0, d, 0.0)  # where a stop that starts now would end
             d_lo = np.where(self.dq < 0.0, d, 0.0)
@@ -165,14 +170,15 @@ class JointSmoother:
 
     def release(self, independent: np.ndarray | None) -> None:
         """Joints that change speed on their own (``Synchronization.No``) on the next ticks; None = all synchronized."""
-        self._set_sync(np.zeros(self.dof, dtype=bool) if independent is None else independent)
+        self._set_sync(self._no_release if independent is None else independent)
 
     def _set_sync(self, independent: np.ndarray) -> None:
-        key = int(np.packbits(independent.astype(np.uint8), bitorder="little")[0]) if independent.size <= 8 else None
-        if key == self._sync_key and key is not None:
+        independent = np.asarray(independent, dtype=bool)
+        key = independent.tobytes()  # unchanged since the last call (the common case): nothing to set
+        if key == self._sync_key:
             return
         self._sync_key = key
-        if not (independent).any():
+        if not any_true(independent):
             self._inp.per_dof_synchronization = None
         else:
             self._inp.per_dof_synchronization = [
@@ -185,9 +191,7 @@ class JointSmoother:
         if self.mode is not SmootherMode.TRACKING:
             self._inp.control_interface = ControlInterface.Velocity
             self.mode = SmootherMode.TRACKING
-        inp = self._inp
-        inp.target_velocity = np.minimum(np.maximum(v_t, -self.v_max), self.v_max).tolist()
-        inp.target_acceleration = self._zeros
+        self._inp.target_velocity = np.minimum(np.maximum(v_t, self._neg_v_max), self.v_max).tolist()
         res = self._update()
         if res not in (Result.Working, Result.Finished):
             self.last_result = res

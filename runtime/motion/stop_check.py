@@ -8,12 +8,19 @@ TCP path is close to straight and a few samples suffice). If ``S1`` fails, the c
 state ``S0`` instead - whose brake was verified one tick earlier - so the arm never enters a state it cannot stop from
 safely, whatever the layers before did (IK, filter and smoother work on linearizations and predictions; this is
 the exact trajectory the brake would run).
+
+The check's first row is the command itself, whose forward kinematics the next tick's safety filter needs again
+(the filter works on the command state): the check computes its TCP pose and Jacobian in one pass and keeps them,
+and ``kinematics_of(q)`` hands them out while ``q`` still holds the values they were computed at (a cache keyed by
+the joint values, so it cannot go stale).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
+
+from runtime.motion.vec import all_true, any_true
 
 
 class StopCheck:
@@ -35,6 +42,11 @@ class StopCheck:
         self.q_min, self.q_max = np.asarray(q_min, float), np.asarray(q_max, float)
         self.box_min, self.box_max = np.asarray(box_min, float), np.asarray(box_max, float)
         self.samples = samples
+        # the bounds repeated for the rows a check tests (the command and each sample): same-shape comparisons
+        # are cheaper than broadcasting ones
+        rows = 1 + len(samples)
+        self._q_min_rows, self._q_max_rows = np.tile(self.q_min, (rows, 1)), np.tile(self.q_max, (rows, 1))
+        self._box_min_rows, self._box_max_rows = np.tile(self.box_min, (rows, 1)), np.tile(self.box_max, (rows, 1))
         self._otg = Ruckig(n, float(dt))
         self._traj = Trajectory(n)
         inp = self._inp = InputParameter(n)
@@ -47,18 +59,37 @@ class StopCheck:
         inp.target_acceleration = [0.0] * n
         self.checks = 0
         self.failures = 0
+        #: (q, T_base_tcp, 6 x n Jacobian) of the last checked command (kinematics_of)
+        self._command_pose: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def kinematics_of(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """``kin.fk_and_jacobian(q)`` as the last check computed it, if ``q`` has exactly the joint values of the
+        command it checked; else None (compute them afresh). The arrays are shared: read them, do not write them."""
+        pose = self._command_pose
+        if pose is None or q.shape != pose[0].shape or not all_true(q == pose[0]):
+            return None
+        return pose[1], pose[2]
+
+    def _tcps(self, Q: np.ndarray) -> np.ndarray:
+        """TCP positions of the rows of Q; row 0 (the command) with its Jacobian, kept for ``kinematics_of``."""
+        T, J, P = self.kin.pose_and_tcp_positions(Q)
+        self._command_pose = (Q[0].copy(), T, J)
+        return P
 
     def _poses_ok(self, Q: np.ndarray) -> tuple[int, str] | None:
         """Rows of Q (m x 7) against the joint range, then their TCPs against the box, in one comparison each:
         None, or (the first bad row, why). Written as "inside" tests, so NaN anywhere fails."""
-        inside = (Q >= self.q_min) & (Q <= self.q_max)
-        if not inside.all():
+        full = Q.shape[0] == self._q_min_rows.shape[0]
+        inside = (Q >= self._q_min_rows) & (Q <= self._q_max_rows) if full else (Q >= self.q_min) & (Q <= self.q_max)
+        if not all_true(inside):
             r, i = (int(x[0]) for x in np.nonzero(~inside))
             return r, f"joint {i + 1} would reach {Q[r, i]:.4f} rad (range [{self.q_min[i]:.4f}, {self.q_max[i]:.4f}])"
-        fk = self.kin.fk
-        P = np.array([fk(q)[:3, 3] for q in Q])
-        inside = (P >= self.box_min) & (P <= self.box_max)
-        if not inside.all():
+        P = self._tcps(Q)
+        if full:
+            inside = (P >= self._box_min_rows) & (P <= self._box_max_rows)
+        else:
+            inside = (P >= self.box_min) & (P <= self.box_max)
+        if not all_true(inside):
             r = int(np.nonzero(~inside.all(axis=1))[0][0])
             p = P[r]
             return r, f"TCP would reach ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m, outside the workspace"
@@ -73,7 +104,7 @@ class StopCheck:
         return why
 
     def _check(self, q, dq, ddq) -> str | None:
-        if not ((dq != 0.0).any() or (ddq != 0.0).any()):
+        if not (any_true(dq != 0.0) or any_true(ddq != 0.0)):
             bad = self._poses_ok(q[None])
             return None if bad is None else "the command itself: " + bad[1]
         inp = self._inp

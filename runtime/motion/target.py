@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 
 from runtime.contracts import SafetyAction
-from runtime.motion.frames import matrix_to_rotvec, rotation_angle, rotvec_to_matrix
+from runtime.motion.frames import matrix_to_rotvec, rotation_angle, rotvec_to_matrix, rotvec_xyz_to_matrix
 
 EmitFn = Callable[[str, str, SafetyAction], None]
 
@@ -141,6 +141,7 @@ class PoseInterpolator:
         self._dp = np.zeros(3)
         self._R0 = np.eye(3)
         self._w = np.zeros(3)
+        self._wx, self._wy, self._wz = 0.0, 0.0, 0.0
         self._t0 = 0.0
         self._T = 1.0
         self._R1 = np.eye(3)
@@ -157,6 +158,7 @@ class PoseInterpolator:
         self._R0 = np.array(R0, dtype=float)
         self._R1 = np.array(R1, dtype=float)
         self._w = matrix_to_rotvec(self._R1 @ self._R0.T)
+        self._wx, self._wy, self._wz = self._w.tolist()  # for at(): s * w as three float products
         self._t0 = float(t0)
         self._T = max(float(duration), 1e-6)
 
@@ -169,7 +171,7 @@ class PoseInterpolator:
         s = self.fraction(t)
         if s >= 1.0:
             return self._p1, self._R1
-        return self._p0 + s * self._dp, rotvec_to_matrix(s * self._w) @ self._R0
+        return self._p0 + s * self._dp, rotvec_xyz_to_matrix(s * self._wx, s * self._wy, s * self._wz) @ self._R0
 
     @property
     def end(self) -> tuple[np.ndarray, np.ndarray]:
