@@ -42,6 +42,7 @@ OPENPI_CLIENT = Path(__file__).resolve().parent / "bench_openpi_client.py"
 INSTRUCTION = "put the red block on the blue plate"
 BASELINE = "openpi (baseline)"
 SIZES = ((224, 224), (480, 640))
+SHM_FOLDER = "/dev/shm"
 
 
 @dataclass(frozen=True)
@@ -228,6 +229,7 @@ def compare_transports(blocks: int, per_block: int, warmup: int, sizes=SIZES) ->
     if not OPENPI_PYTHON.is_file():
         raise RuntimeError(f"{OPENPI_PYTHON} not found: scripts/setup.sh makes the openpi-client environment")
     ports = {k: free_tcp_port() for k in ("zenoh", "zenoh_shm", "stream", "openpi", "openpi_cogact")}
+    segments_before = shm_segments()
     server = child_process.spawn([sys.executable, "-m", "runtime.bench_transport", "--serve", json.dumps(ports)],
                                  cwd=ROOT, stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
     rows: list[TransportRow] = []
@@ -261,7 +263,29 @@ def compare_transports(blocks: int, per_block: int, warmup: int, sizes=SIZES) ->
                     r.close()
     finally:
         child_process.stop(server, 10.0)
+        remove_new_shm_segments(segments_before)
     return rows
+
+
+def shm_segments(folder: str = SHM_FOLDER) -> set[str]:
+    """The zenoh shared-memory segments in `folder` now (files named `<id>.zenoh`)."""
+    try:
+        return {f for f in os.listdir(folder) if f.endswith(".zenoh")}
+    except FileNotFoundError:
+        return set()
+
+
+def remove_new_shm_segments(before: set[str], folder: str = SHM_FOLDER) -> list[str]:
+    """Remove the zenoh segments that appeared since `before` was taken: the bench's shm-on sessions do not unlink
+    theirs when their processes end, and the bench leaves nothing behind. Returns what it removed."""
+    removed = []
+    for name in sorted(shm_segments(folder) - before):
+        try:
+            os.unlink(os.path.join(folder, name))
+            removed.append(name)
+        except FileNotFoundError:
+            pass
+    return removed
 
 
 def format_rows(rows: list[TransportRow]) -> list[str]:

@@ -18,7 +18,10 @@ def test_every_transport_answers_and_the_table_has_its_ratios():
         if os.environ.get("CI") == "true":
             pytest.fail(f"{OPENPI_PYTHON} missing: scripts/setup.sh makes it")
         pytest.skip(f"{OPENPI_PYTHON} missing (run scripts/setup.sh)")
+    before = set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
     rows = compare_transports(blocks=2, per_block=5, warmup=2, sizes=((48, 64),))
+    if os.path.isdir("/dev/shm"):  # the zenoh shm-on sessions' segments are gone with their processes
+        assert not [f for f in set(os.listdir("/dev/shm")) - before if f.endswith(".zenoh")]
     assert [r.name for r in rows] == ["stream", "zenoh", "zenoh shm", BASELINE, "openpi -> cogact"]
     assert all(r.n == 10 and r.median_ms > 0 and r.p99_ms >= r.median_ms and r.requests_per_s > 0
                and r.client_cpu_ms > 0 for r in rows)
