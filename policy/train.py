@@ -339,6 +339,10 @@ class TrainingRun:
     config_extra: dict[str, Any] = {}  # more facts for config.json["cogact_robot"] (the engine's layout)
     resumed_steps = 0  # steps of `losses` run before this process (the engine's --resume)
 
+    def save_intermediate(self, step: int) -> None:
+        """The --save-every files of this step (write_intermediate)."""
+        write_intermediate(self, self.vla, self.model, step)
+
     def _trainable(self, params: list[nn.Parameter]) -> list[nn.Parameter]:
         """The parameters the optimizer steps (a hook: policy.distributed's engine freezes, adds LoRA and wraps the
         model for DDP / FSDP here, before the optimizer exists)."""
@@ -484,6 +488,16 @@ class TrainingRun:
                            seconds=seconds, extra=extra)
 
 
+def write_intermediate(run: "TrainingRun", vla: Any, action_model: ActionModel, step: int) -> None:
+    """intermediate/step-N.pt (the action model), the small model whole beside it (an interrupted run keeps a
+    usable model), and the loss so far."""
+    _save_action_model(action_model, run.out / "intermediate" / f"step-{step:06d}.pt")
+    if _is_small_policy(vla):
+        vla.statistics = {**vla.statistics, run.key: run.stats[run.key]}
+        _save_full_model(vla, run.out / "intermediate" / f"step-{step:06d}", run.config.weights_dtype)
+    _write_loss_so_far(run, step)
+
+
 def _write_loss_so_far(run: "TrainingRun", step: int) -> None:
     """The loss curve and CSV up to `step`, beside the run (finish() overwrites them with the whole run's)."""
     from policy.loss_curve import write_loss_csv, write_loss_curve
@@ -538,11 +552,7 @@ def train(
                     if not config.progress:
                         log.info("step %d loss %.5f", step, mean)
                 if config.save_every and step % config.save_every == 0 and step < config.steps:
-                    _save_action_model(run.model, run.out / "intermediate" / f"step-{step:06d}.pt")
-                    if _is_small_policy(run.vla):  # the whole model too: an interrupted run keeps a usable model
-                        run.vla.statistics = {**run.vla.statistics, run.key: run.stats[run.key]}
-                        _save_full_model(run.vla, run.out / "intermediate" / f"step-{step:06d}", config.weights_dtype)
-                    _write_loss_so_far(run, step)
+                    run.save_intermediate(step)
         return run.finish()
     finally:
         run.close()

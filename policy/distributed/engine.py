@@ -50,8 +50,7 @@ from policy.distributed.activation_checkpointing import checkpoint_layers, decod
 from policy.distributed.lora import apply_lora, lora_scales, merge_lora_state_dict
 from policy.distributed.sampler import GlobalBatchSampler, micro_seed
 from policy.statistics import ensemble_window, motion_std
-from policy.train import (TrainConfig, TrainingRun, TrainResult, _is_small_policy, _progress, _save_action_model,
-                          _save_full_model, _write_loss_so_far)
+from policy.train import TrainConfig, TrainingRun, TrainResult, _is_small_policy, _progress, write_intermediate
 
 log = logging.getLogger(__name__)
 KILL_ENV = "COGACT_TRAIN_KILL_AT"
@@ -275,11 +274,7 @@ class DistributedRun(TrainingRun):
         if models is None:
             return
         vla, action_model = models
-        _save_action_model(action_model, self.out / "intermediate" / f"step-{step:06d}.pt")
-        if _is_small_policy(vla):
-            vla.statistics = {**vla.statistics, self.key: self.stats[self.key]}
-            _save_full_model(vla, self.out / "intermediate" / f"step-{step:06d}", self.config.weights_dtype)
-        _write_loss_so_far(self, step)
+        write_intermediate(self, vla, action_model, step)
 
     def finish(self) -> TrainResult:
         models = self.gathered_models()
