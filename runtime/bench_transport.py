@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from runtime import child_process
+from runtime.bench_runtime import ConstantPolicy  # the zero-time model both transport benches serve
 
 ROOT = Path(__file__).resolve().parents[1]
 OPENPI_PYTHON = ROOT / ".venv-openpi" / "bin" / "python"
@@ -54,20 +55,6 @@ class TransportRow:
     requests_per_s: float
     client_cpu_ms: float
     n: int
-
-
-class ConstantPolicy:
-    """Returns one fixed chunk at once: isolates the transport from the model."""
-
-    model_id = "bench-constant"
-    action_frame = "base"
-    unnorm_keys = ("bench",)
-
-    def __init__(self) -> None:
-        self.chunk = np.arange(112, dtype=np.float32).reshape(16, 7) * 1e-3
-
-    def predict(self, image, instruction, unnorm_key=None):
-        return self.chunk, None
 
 
 # ------------------------------------------------------------------------------------------------- server side
