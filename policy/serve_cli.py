@@ -4,7 +4,7 @@ over openpi's websocket protocol (policy/transport/openpi_server.py).
 
     cogact-serve --checkpoint DIR         a released CogACT checkpoint directory (GPU box)
     cogact-serve --small-model FILE       the small CPU policy (policy/small_backbone.py)
-    cogact-serve --scripted ROBOT         sim only: scripted chunks from the sim's object poses (policy/scripted.py)
+    cogact-serve --scripted ROBOT         sim only: scripted chunks from the sim's object poses (sim_mocks/scripted_expert.py)
 options:
     --listen ENDPOINT     zenoh endpoint to listen on (repeatable); default tcp/127.0.0.1:7447 (loopback only).
                           Listening on a network interface is always this explicit choice, and it must be mutual
@@ -286,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
 def load_policy_with_session(args: argparse.Namespace, session):  # -> Policy
     """The scripted source subscribes to the sim state on the server's own session."""
     if args.scripted:
-        from policy.scripted import scripted_policy_for_robot
+        from sim_mocks.scripted_expert import scripted_policy_for_robot
 
         return scripted_policy_for_robot(args.scripted, session=session, sim_state_key=args.sim_state_key)
     return load_policy(args)

@@ -83,30 +83,13 @@ def resolve_policy_override(cfg: RobotConfig, override: str | None) -> RobotConf
 
 
 def load_t_base_cam(loaded: LoadedConfig, cfg: RobotConfig, camera_serial: str, warn: Callable[[str], None]) -> np.ndarray | None:
-    """The hand-eye transform the camera-frame actions go through; required when policy.action_frame is camera."""
-    if not cfg.calibration.file:
-        if cfg.policy.action_frame == "camera":
-            raise LaunchError(f"{loaded.path}: policy.action_frame is 'camera' but calibration.file is empty: run cogact-calibrate --robot {cfg.name}")
-        return None
-    from calibration.result_file import CalibrationFileError, calibration_warnings, load_calibration
+    """The hand-eye transform the camera-frame actions go through (calibration/for_robot.py), as a LaunchError."""
+    from calibration.for_robot import HandEyeSetupError, load_t_base_cam as read_t_base_cam
 
-    path = loaded.resolve(cfg.calibration.file)
-    if not path.is_file():
-        if cfg.policy.action_frame == "camera":
-            raise LaunchError(f"calibration file {path} not found (calibration.file in {loaded.path}): run cogact-calibrate --robot {cfg.name}")
-        warn(f"calibration file {path} not found; the policy's action frame is {cfg.policy.action_frame!r}, so it is not needed")
-        return None
     try:
-        cal = load_calibration(path)
-    except CalibrationFileError as e:
+        return read_t_base_cam(loaded, cfg, camera_serial, warn)
+    except HandEyeSetupError as e:
         raise LaunchError(str(e)) from None
-    if cal.mode != cfg.calibration.mode:
-        raise LaunchError(f"{path}: calibration mode {cal.mode!r} but the robot YAML says calibration.mode = {cfg.calibration.mode!r}")
-    for w in calibration_warnings(cal, cfg.calibration.max_age_hours, camera_serial):
-        warn(w)
-    if cal.mode == "eye_in_hand":
-        raise LaunchError(f"{path}: eye-in-hand calibrations are not supported for camera-frame actions yet (the camera moves with the arm)")
-    return np.asarray(cal.T_cam, dtype=float)
 
 
 def make_motion_controller(cfg: RobotConfig, kinematics, t_base_cam: np.ndarray | None, control_hz: float | None = None):
@@ -157,7 +140,7 @@ def make_policy_client(loaded: LoadedConfig, cfg: RobotConfig, zenoh_session, si
     if pol.source == "scripted":
         if sim is None:
             raise LaunchError(f"{loaded.path}: policy.source 'scripted' works only in simulation (it reads the sim's object poses)")
-        from policy.scripted import ScriptedPolicy, SimStateHistory
+        from sim_mocks.scripted_expert import ScriptedPolicy, SimStateHistory
         from runtime.motion.frames import ActionFrame
 
         history = SimStateHistory(zenoh_session, sim.state_key)

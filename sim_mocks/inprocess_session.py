@@ -16,7 +16,7 @@ import numpy as np
 
 from drivers.cameras.mujoco_camera import MujocoCamera
 from drivers.mujoco_inprocess import MujocoInProcessDriver
-from policy.scripted import ScriptedPolicy
+from sim_mocks.scripted_expert import ScriptedPolicy
 from policy.transport.client import ZenohPolicyClient
 from policy.transport.server import PolicyServer
 from runtime.app import SessionParts, make_motion_controller

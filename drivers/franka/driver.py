@@ -4,7 +4,7 @@ Streaming: `command()` hands each tick's (q, dq) to franky as an asynchronous, p
 The default, "joint_velocity", issues `JointVelocityMotion(dq + k (q - q_measured))` every tick: franky's Ruckig
 ramps libfranka's commanded velocity within the acceleration and jerk limits, so the 1 kHz signal stays continuous
 when the runtime's ticks jitter, and the short hold of each motion stops the arm if the ticks stop.
-drivers/bench_franka.py measured it against re-issued JointMotions and franky's impedance tracking motion (figures
+drivers/bench/franka.py measured it against re-issued JointMotions and franky's impedance tracking motion (figures
 in streaming.py); `stream=` picks another mode.
 
 Dynamics limits: franky's joint velocity / acceleration / jerk limits are set to min(franky's maximum, `limits`),

@@ -18,7 +18,7 @@ libfranka Move command) or started once and fed a new reference.
   tick, but torque control: tracking depends on the gains and the robot's model, and nothing smooths a jumping
   reference except the controller's `max_delta_tau` rate limit.
 
-drivers/bench_franka.py measures all three against franky-sim (per-call cost, command -> state latency, tracking
+drivers/bench/franka.py measures all three against franky-sim (per-call cost, command -> state latency, tracking
 error). Measured (500 Hz, 0.15 rad / 0.5 Hz sine on joints 1 and 4, rdf 0.5, robot-clock trajectory; loaded 2-core
 host, franky-sim at 0.45-0.5x real time): tracking error of q_d, median / p99 - joint_motion 0.11 / 0.25 rad (each
 re-issued JointMotion restarts its profile: the longer the tick, the larger the lag, 0.31 rad at 100 Hz),

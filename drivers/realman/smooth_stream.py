@@ -1,5 +1,5 @@
 """Streaming a smooth joint excursion with movej_canfd at the command period (absolute deadlines), recording what was
-sent and measured: shared by the Realman HIL tests and drivers/bench_realman.py."""
+sent and measured: shared by the Realman HIL tests and drivers/bench/realman.py."""
 
 from __future__ import annotations
 

@@ -1,8 +1,9 @@
 """`cogact-bench SUITE [options]`: benchmark commands that print medians, p99 and ratios against a baseline.
 
-Each suite lives next to the code it measures and exposes `main(argv) -> int`; each prints its figures beside a
+Each suite lives in the bench folder of the package it measures (runtime/bench/, policy/bench/, drivers/bench/) or
+in its bench.py (calibration/, sim_mocks/), and exposes `main(argv) -> int`; each prints its figures beside a
 baseline measured in the same run, with the ratio. The machine's load is printed before and after every suite
-(runtime/bench_machine.py).
+(runtime/bench/machine.py).
 """
 
 from __future__ import annotations
@@ -10,17 +11,17 @@ from __future__ import annotations
 import importlib
 import sys
 
-from runtime.bench_machine import machine_line
+from runtime.bench.machine import machine_line
 
 SUITES: dict[str, tuple[str, str]] = {
-    "control": ("runtime.bench_control", "motion core per-stage timing and loop deadline misses"),
-    "policy": ("policy.bench", "DiT-S/B/L chunk latency vs the reference sampler, small backbone end-to-end"),
-    "runtime": ("runtime.bench_runtime", "zenoh round trip, observation-to-command latency, deadline misses"),
-    "drivers": ("drivers.bench", "Realman command period/jitter against the mock, franky streaming latency"),
+    "control": ("runtime.bench.control", "motion core per-stage timing and loop deadline misses"),
+    "policy": ("policy.bench.suite", "DiT-S/B/L chunk latency vs the reference sampler, small backbone end-to-end"),
+    "runtime": ("runtime.bench.runtime_suite", "zenoh round trip, observation-to-command latency, deadline misses"),
+    "drivers": ("drivers.bench.suite", "Realman command period/jitter against the mock, franky streaming latency"),
     "calibration": ("calibration.bench", "hand-eye error versus number of poses and image noise"),
     "sim": ("sim_mocks.bench", "MuJoCo scene step and render cost, kinematics wrapper cost"),
-    "simtime": ("runtime.sim_time.bench", "simulated-time session speed-up over real time, alone and in parallel"),
-    "train": ("policy.bench_train", "small-model training samples/s, fp32 against bf16 autocast, same run"),
+    "simtime": ("runtime.bench.simtime", "simulated-time session speed-up over real time, alone and in parallel"),
+    "train": ("policy.bench.train", "small-model training samples/s, fp32 against bf16 autocast, same run"),
 }
 
 

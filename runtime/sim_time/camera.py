@@ -13,7 +13,7 @@ the observation the newest request was computed from.
 
 At each grab WorldStateHistory snapshots what the sim processes publish on their state key (object poses, TCP,
 gripper, joints, the task verdict), so the scripted expert plans from the state at the frame's t_obs
-(policy/scripted.py: `at(t)`), exactly as SimStateHistory gives it over zenoh.
+(sim_mocks/scripted_expert.py: `at(t)`), exactly as SimStateHistory gives it over zenoh.
 """
 
 from __future__ import annotations

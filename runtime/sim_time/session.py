@@ -213,7 +213,7 @@ class SimTimeRun:
         motion = make_motion_controller(cfg, kin, self.t_base_cam)
         pol = cfg.policy
         if pol.source == "scripted":
-            from policy.scripted import ScriptedPolicy
+            from sim_mocks.scripted_expert import ScriptedPolicy
 
             frame = ActionFrame(pol.action_frame, pol.rotation, self.t_base_cam)
             policy = ScriptedPolicy(self.history, frame, cfg.rates.policy_period_s, model_id=f"scripted-simtime:{cfg.name}")

@@ -123,7 +123,7 @@ def test_cogact_serve_refuses_precision_for_the_scripted_expert(capsys):
 
 
 def test_bench_policy_prints_the_bf16_rows_against_fp32(capsys, tmp_path):
-    from policy.bench import main
+    from policy.bench.suite import main
 
     model = build_small_policy(seed=0, config=SMALL)
     with torch.no_grad():  # random init zeroes the DiT's output layer: every chunk would be the same

@@ -112,7 +112,7 @@ def test_sampling_without_inference_mode_gives_the_same_result(tiny) -> None:
 
 
 def test_bench_policy_runs_and_reports(capsys) -> None:
-    from policy.bench import main
+    from policy.bench.suite import main
 
     assert main(["--models", "DiT-S", "--repeats", "1", "--warmup", "0", "--no-small", "--threads", "1"]) == 0
     out = capsys.readouterr().out

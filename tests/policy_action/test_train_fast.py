@@ -139,7 +139,7 @@ def test_cli_trains_a_new_small_model_and_refuses_bad_sizes(tmp_path, capsys):
 
 
 def test_bench_train_prints_both_precisions_and_the_ratio(capsys):
-    from policy.bench_train import main as bench_main
+    from policy.bench.train import main as bench_main
 
     assert bench_main(["--image-size", "32", "--batch-size", "4", "--repeats", "1", "--steps", "1",
                        "--warmup", "0"]) == 0

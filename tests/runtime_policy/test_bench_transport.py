@@ -8,7 +8,7 @@ import os
 
 import pytest
 
-from runtime.bench_transport import BASELINE, OPENPI_PYTHON, compare_transports, format_rows, stream_verdict
+from runtime.bench.transport import BASELINE, OPENPI_PYTHON, compare_transports, format_rows, stream_verdict
 
 pytestmark = pytest.mark.slow
 

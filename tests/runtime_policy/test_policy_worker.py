@@ -131,7 +131,7 @@ def test_status_with_an_explicit_clock():
 
 def test_scripted_policy_through_the_in_process_client_and_the_worker():
     """The scripted source takes the same path as a model: client -> chunk(t_obs) -> ensembler."""
-    from policy.scripted import ScriptedPolicy
+    from sim_mocks.scripted_expert import ScriptedPolicy
     from policy.transport.client import InProcessPolicyClient
     from runtime.ensemble import AdaptiveEnsembler
     from runtime.motion.frames import ActionFrame

@@ -144,7 +144,7 @@ def test_a_run_in_another_process_gives_the_same_stream():
     from runtime import child_process
 
     job = {"robot": "realman_sim", "seed": 3, "seconds": 2.0, "latency_s": 0.06, "size": 224, "policy": "scripted"}
-    code = "import json, sys; from runtime.sim_time.bench import _episode; print(json.dumps(_episode(json.loads(sys.argv[1]))))"
+    code = "import json, sys; from runtime.bench.simtime import _episode; print(json.dumps(_episode(json.loads(sys.argv[1]))))"
     done = child_process.run([sys.executable, "-c", code, json.dumps(job)], capture_output=True, text=True,
                              timeout=300, check=True)
     there = json.loads(done.stdout.strip().splitlines()[-1])

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from drivers.bench_loop import baseline_loop, wait_until
+from drivers.bench.loop import baseline_loop, wait_until
 from drivers.realman.driver import RealmanDriver
 from drivers.realman.smooth_stream import smooth_offsets
 from runtime.contracts import JointCommand

@@ -8,7 +8,7 @@ moves less with other load than wall time does; with OpenMP spinning it over-cou
 of the small CPU policy (image + instruction -> unnormalized chunk), split into cognition and action parts.
 
     cogact-bench policy [--models DiT-S,DiT-B,DiT-L] [--repeats 15] [--threads N] [--device cpu|cuda]
-                        [--precision bf16]     (a second table: bf16 against fp32, policy/bench_precision.py)
+                        [--precision bf16]     (a second table: bf16 against fp32, policy/bench/precision.py)
 """
 
 from __future__ import annotations
@@ -102,7 +102,7 @@ def _release_columns(name: str, r: dict[str, Any], ddim_steps: int, bw: float, c
     return f"  {quoted:>8.0f}{quoted / r['fast_median_ms']:>8.2f}x  {floor:>7.1f}"
 
 
-SHIPPED_SMALL_MODEL = Path(__file__).resolve().parent / "weights" / "cogact_small_sim.pt"
+SHIPPED_SMALL_MODEL = Path(__file__).resolve().parents[1] / "weights" / "cogact_small_sim.pt"
 
 
 def bench_small_backbone(repeats: int, warmup: int, device: torch.device, seed: int,
@@ -151,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "present, else a random initialisation of the same architecture)")
     p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default="fp32",
                    help="bf16 / auto: also time the reduced-precision sampler against the same-run fp32 one "
-                        "(policy/bench_precision.py)")
+                        "(policy/bench/precision.py)")
     p.add_argument("--json", type=Path, default=None, help="also write the results here")
     return p
 
@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         print("release = the reference release's sampler as measured on the project's 2-core machine (quoted, not run "
               "here); floor = fp32 Linear weights x DDIM steps / read bandwidth: every step streams all weights")
     if args.precision != "fp32":
-        from policy.bench_precision import print_precision_rows
+        from policy.bench.precision import print_precision_rows
 
         small_file = None if args.no_small else (args.small_model or (
             SHIPPED_SMALL_MODEL if SHIPPED_SMALL_MODEL.is_file() else None))

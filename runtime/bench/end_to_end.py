@@ -26,7 +26,7 @@ import numpy as np
 
 
 def end_to_end_rows(args: argparse.Namespace) -> list:
-    from runtime.bench_runtime import Row
+    from runtime.bench.runtime_suite import Row
     from runtime.cli.exit_codes import ExitCode
     from sim_mocks.inprocess_session import build_harness
 

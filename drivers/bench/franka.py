@@ -10,14 +10,14 @@ trajectory (joints 1 and 4: q0 + A sin(2 pi f t)) at `--hz`, then a series of sm
   controller's lag: franky-sim's PD with kv / kp = 0.1 s, much softer than a real FR3);
 - latency: after a step target is commanded, the robot time until the robot state's q_d moves toward it
   (command -> state reflects it), median / p99 (ms); and until the measured q moves 1 mrad;
-- baseline: the same absolute-deadline loop at `--hz` with no driver (drivers/bench_loop.py), first, in the same
+- baseline: the same absolute-deadline loop at `--hz` with no driver (drivers/bench/loop.py), first, in the same
   run; each mode's jitter is also given as a ratio to the baseline's;
 - rtf: simulated robot time / wall time during the run (franky-sim is a Python 1 kHz loop; below 1 on a loaded host).
 
 The trajectory and the latencies run on the robot's clock (RobotState.time), so a simulator slower than real time
 sees what a real-time robot would; the command period and call cost are wall-clock (the host side).
 
-Usage: python -m drivers.bench_franka [--modes joint_motion,joint_velocity,impedance] [--hz 500] [--seconds 3]
+Usage: python -m drivers.bench.franka [--modes joint_motion,joint_velocity,impedance] [--hz 500] [--seconds 3]
        [--host 127.0.0.1 (use a running franky-sim instead of starting one)]
 """
 
@@ -29,7 +29,7 @@ import time
 import numpy as np
 
 from drivers.base import DriverError
-from drivers.bench_loop import baseline_loop
+from drivers.bench.loop import baseline_loop
 from runtime.config.schema import FrankyDriver
 from runtime.contracts import JointCommand
 from runtime.vendor_limits import FR3
@@ -125,7 +125,7 @@ def run_mode(host: str, mode: str, hz: float, seconds: float, amplitude: float, 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="bench_franka", description="franky streaming against franky-sim")
+    p = argparse.ArgumentParser(prog="python -m drivers.bench.franka", description="franky streaming against franky-sim")
     p.add_argument("--modes", default="joint_motion,joint_velocity,impedance")
     p.add_argument("--hz", type=float, default=500.0)
     p.add_argument("--seconds", type=float, default=3.0)

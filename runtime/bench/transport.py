@@ -3,7 +3,7 @@ openpi's websocket + msgpack as the baseline, in one run.
 
 Same payload everywhere: one H x W x 3 uint8 image and the instruction in, a 16 x 7 float32 chunk out, from a
 zero-time model (ConstantPolicy), at 224 x 224 and 480 x 640. The server is one process; every client is a process
-of its own (the openpi one runs the real `openpi-client` in .venv-openpi: runtime/bench_openpi_client.py), so a
+of its own (the openpi one runs the real `openpi-client` in .venv-openpi: runtime/bench/openpi_runner.py), so a
 client's CPU per request is its process's CPU time over its requests. Requests go in interleaved blocks: block b
 of every transport runs before block b + 1 of any, in an order that rotates, so load changes hit all alike.
 
@@ -35,11 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from runtime import child_process
-from runtime.bench_runtime import ConstantPolicy  # the zero-time model both transport benches serve
+from runtime.bench.runtime_suite import ConstantPolicy  # the zero-time model both transport benches serve
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 OPENPI_PYTHON = ROOT / ".venv-openpi" / "bin" / "python"
-OPENPI_CLIENT = Path(__file__).resolve().parent / "bench_openpi_client.py"
+OPENPI_CLIENT = Path(__file__).resolve().parent / "openpi_runner.py"
 INSTRUCTION = "put the red block on the blue plate"
 BASELINE = "openpi (baseline)"
 SIZES = ((224, 224), (480, 640))
@@ -129,7 +129,7 @@ def serve(ports: dict[str, int]) -> int:
 
 # ------------------------------------------------------------------------------------------------- client side
 def run_client(kind: str, port: int, height: int, width: int) -> int:
-    """A project client process in the runner protocol (see runtime/bench_openpi_client.py)."""
+    """A project client process in the runner protocol (see runtime/bench/openpi_runner.py)."""
     import zenoh
 
     from policy.transport.client import ZenohPolicyClient
@@ -217,7 +217,7 @@ def compare_transports(blocks: int, per_block: int, warmup: int, sizes=SIZES) ->
         raise RuntimeError(f"{OPENPI_PYTHON} not found: scripts/setup.sh makes the openpi-client environment")
     ports = {k: free_tcp_port() for k in ("zenoh", "zenoh_shm", "stream", "openpi", "openpi_cogact")}
     segments_before = shm_segments()
-    server = child_process.spawn([sys.executable, "-m", "runtime.bench_transport", "--serve", json.dumps(ports)],
+    server = child_process.spawn([sys.executable, "-m", "runtime.bench.transport", "--serve", json.dumps(ports)],
                                  cwd=ROOT, stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
     rows: list[TransportRow] = []
     try:
@@ -225,7 +225,7 @@ def compare_transports(blocks: int, per_block: int, warmup: int, sizes=SIZES) ->
             raise RuntimeError("bench server did not start")
         for height, width in sizes:
             def project(kind: str) -> list[str]:
-                return [sys.executable, "-m", "runtime.bench_transport", "--client", kind, "--port",
+                return [sys.executable, "-m", "runtime.bench.transport", "--client", kind, "--port",
                         str(ports[kind]), "--height", str(height), "--width", str(width)]
 
             def openpi(port: int) -> list[str]:
@@ -305,7 +305,7 @@ def stream_verdict(rows: list[TransportRow]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m runtime.bench_transport")
+    p = argparse.ArgumentParser(prog="python -m runtime.bench.transport")
     p.add_argument("--serve", metavar="PORTS_JSON")
     p.add_argument("--client", choices=("stream", "zenoh", "zenoh_shm"))
     p.add_argument("--port", type=int)

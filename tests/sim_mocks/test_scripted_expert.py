@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from calibration.result_file import load_calibration
-from policy.scripted import Phase, ScriptedPolicy
+from sim_mocks.scripted_expert import (
+    DWELL_STEPS, GRIPPER_TIMEOUT_S, RELEASE_CLEARANCE, RETRY_AFTER_S, STUCK_S, Phase, ScriptedPlanner, ScriptedPolicy,
+)
 from runtime.config.load import load_robot_config
 from runtime.motion.frames import ActionFrame, project_to_so3, rotation_angle
 from sim_mocks.scenes.objects import BASKET_HALF, BASKET_WALL, BLOCK_SIZE, CUP_HEIGHT, CUP_TOP_RADIUS, PLATE_RADIUS
@@ -173,8 +175,6 @@ def test_sim_verdict_of_failure_sends_a_finished_machine_back_to_approach(scenes
     """The scripted expert is closed-loop on the outcome: DONE but the simulator says "not on the plate" -> retry."""
     from dataclasses import replace
 
-    from policy.scripted import RETRY_AFTER_S
-
     tcp, objects = scenes["franka_table"]
     frame = ActionFrame("base", "rpy")
     sim = KinematicSim(tcp, objects, frame)
@@ -209,8 +209,6 @@ class Expert:
     """A ScriptedPlanner fed hand-made SimStates; `observe` plans a chunk (which advances the machine) per call."""
 
     def __init__(self, scenes) -> None:
-        from policy.scripted import ScriptedPlanner
-
         tcp, objects = scenes["franka_table"]
         self.objects = {k: v.copy() for k, v in objects.items()}
         self.planner = ScriptedPlanner(ActionFrame("base", "rpy"), period=DT)
@@ -240,7 +238,6 @@ class Expert:
         return at
 
     def release_spot(self) -> np.ndarray:
-        from policy.scripted import RELEASE_CLEARANCE
         from sim_mocks.scenes.objects import PLATE_THICKNESS
 
         return self.objects["blue_plate"][:3, 3] + [0.0, 0.0, PLATE_THICKNESS + RELEASE_CLEARANCE["block_on_plate"]]
@@ -286,8 +283,6 @@ def test_gripper_column_changes_only_on_an_observed_release(scenes):
 
 
 def test_close_dwell_waits_for_the_measured_opening_to_move_and_settle(scenes):
-    from policy.scripted import DWELL_STEPS
-
     ex = Expert(scenes)
     at = ex.closed_on_the_block(gripper=1.0)
     t_close = ex.t
@@ -302,8 +297,6 @@ def test_close_dwell_waits_for_the_measured_opening_to_move_and_settle(scenes):
 
 
 def test_close_dwell_times_out_for_a_gripper_that_never_moves(scenes):
-    from policy.scripted import GRIPPER_TIMEOUT_S
-
     ex = Expert(scenes)
     at = ex.closed_on_the_block(gripper=1.0)
     t_close = ex.t
@@ -371,8 +364,6 @@ def test_releases_at_the_objects_release_height_over_the_plate(scenes):
 def test_releases_when_the_arm_stands_still_short_of_the_plate(scenes):
     """The arm stops 3 cm short (an IK that cannot reach lower): after STUCK_S standing the hand opens; 5 cm short
     it keeps waiting."""
-    from policy.scripted import STUCK_S
-
     for drop, released in ((0.03, True), (0.05, False)):
         ex = Expert(scenes)
         tcp = ex.lowering(ex.release_spot() + [0.0, 0.0, drop])
@@ -425,8 +416,6 @@ def test_approach_plan_closes_half_the_remaining_gap_per_row(scenes):
 def test_stuck_wrist_descends_within_the_stuck_yaw_tolerance(scenes):
     """Above the block with the wrist 0.1 rad off the grasp yaw (more than ROT_TOL), standing still: it descends
     after STUCK_S; 0.3 rad off (more than ROT_STUCK_TOL) it never does."""
-    from policy.scripted import STUCK_S
-
     for yaw_err, descends in ((0.1, True), (0.3, False)):
         ex = Expert(scenes)
         c, s = np.cos(yaw_err), np.sin(yaw_err)

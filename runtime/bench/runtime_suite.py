@@ -4,7 +4,7 @@ ping baseline.
     cogact-bench runtime [--blocks B --per-block N | --no-compare] [--requests N] [--warmup W] [--size 224] [--jpeg Q]
 
 First the project's transports (stream, zenoh with shared memory off and on) against openpi's websocket + msgpack
-(the real openpi-client), at 224 x 224 and 480 x 640: runtime/bench_transport.py. Then, all on loopback with the
+(the real openpi-client), at 224 x 224 and 480 x 640: runtime/bench/transport.py. Then, all on loopback with the
 server in another process:
 - policy: ZenohPolicyClient.infer() of one 224 x 224 RGB image (raw, or JPEG with --jpeg) to a PolicyServer whose
   policy returns a constant 16 x 7 chunk at once: encode, zenoh query, decode, policy call, encode, reply, decode.
@@ -106,7 +106,7 @@ def transport_rows(args: argparse.Namespace) -> list[Row]:
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = "bench"
-    proc = child_process.spawn([sys.executable, "-m", "runtime.bench_runtime", "--serve", endpoint, "--prefix", prefix,
+    proc = child_process.spawn([sys.executable, "-m", "runtime.bench.runtime_suite", "--serve", endpoint, "--prefix", prefix,
                              "--reply-size", str(_reply_size())], stdout=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--serve", metavar="ENDPOINT", help=argparse.SUPPRESS)
     p.add_argument("--prefix", default="bench", help=argparse.SUPPRESS)
     p.add_argument("--reply-size", type=int, default=0, help=argparse.SUPPRESS)
-    from runtime.bench_end_to_end import add_arguments, end_to_end_rows
+    from runtime.bench.end_to_end import add_arguments, end_to_end_rows
 
     add_arguments(p)
     args = p.parse_args(argv)
@@ -181,11 +181,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.serve:
         return serve(args.serve, args.prefix, args.reply_size)
     if not args.no_compare:
-        from runtime.bench_transport import compare_transports, format_rows, stream_verdict
+        from runtime.bench.transport import compare_transports, format_rows, stream_verdict
 
         compared = compare_transports(args.blocks, args.per_block, args.compare_warmup)
         print("transports against openpi's websocket + msgpack, client and server in separate processes, "
-              f"{args.blocks} interleaved blocks of {args.per_block} requests each (runtime/bench_transport.py):")
+              f"{args.blocks} interleaved blocks of {args.per_block} requests each (runtime/bench/transport.py):")
         print("\n".join(format_rows(compared) + stream_verdict(compared)), flush=True)
         print()
     rows = transport_rows(args)

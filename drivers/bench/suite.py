@@ -1,6 +1,6 @@
 """`cogact-bench drivers`: the Realman driver against the mock controller, then franky against franky-sim.
 
-Each part lives next to its driver (drivers/bench_realman.py, drivers/bench_franka.py); `--only realman|franka`
+Each part lives next to its driver (drivers/bench/realman.py, drivers/bench/franka.py); `--only realman|franka`
 runs one of them, and any other option is handed to both.
 """
 

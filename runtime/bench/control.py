@@ -81,7 +81,7 @@ def run_tracking(cfg, kin, ticks: int, control_hz: float | None = None, **kw):
 
 def load_average() -> str:
     """The 1, 5 and 15 minute load averages and the CPU count: how busy the machine was while it measured."""
-    from runtime.bench_machine import load_average as averages
+    from runtime.bench.machine import load_average as averages
 
     one, five, fifteen = averages()
     return f"load average {one:.2f} / {five:.2f} / {fifteen:.2f} (1 / 5 / 15 min) on {os.cpu_count()} CPUs"
@@ -90,7 +90,7 @@ def load_average() -> str:
 def baseline_tree(commit: str, dest: str) -> str:
     """Extract ``runtime/`` at ``commit`` from the git history of the checkout this file is in, into ``dest``;
     returns the folder to put on PYTHONPATH. Raises RuntimeError (with git's reason) if that is not possible."""
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     try:
         out = child_process.run(["git", "-C", str(root), "archive", "--format=tar", commit, "runtime"],
                                 capture_output=True, check=True, timeout=60)
@@ -105,11 +105,15 @@ def baseline_tree(commit: str, dest: str) -> str:
     return dest
 
 
-#: run in a subprocess on the baseline tree: only the API every version of this module has had
+#: run in a subprocess on the baseline tree: only the API every version of this module has had (it was
+#: runtime/bench_control.py until the benchmarks moved into runtime/bench/)
 _BASELINE_RUN = """
 import json, sys
 import runtime
-from runtime.bench_control import run_tracking
+try:
+    from runtime.bench.control import run_tracking
+except ImportError:
+    from runtime.bench_control import run_tracking
 from runtime.config.load import load_robot_config
 from runtime.kinematics import ArmKinematics
 assert runtime.__file__.startswith(sys.argv[1]), runtime.__file__

@@ -476,18 +476,15 @@ def default_sim_state_key(camera_key: str) -> str:
 
 
 def scripted_policy_for_robot(robot: str, session: Any, sim_state_key: str | None = None) -> ScriptedPolicy:
-    """The scripted source for a sim robot YAML: its action frame, rotation convention, T_base_cam and period."""
+    """The scripted source for a sim robot YAML: its action frame, rotation convention, T_base_cam and period.
+    Raises HandEyeSetupError (a ValueError) when the YAML's calibration cannot serve its action frame."""
+    from calibration.for_robot import load_t_base_cam
     from runtime.config.load import load_robot_config
 
     loaded = load_robot_config(robot)
     cfg = loaded.config
-    t_base_cam = None
-    if cfg.policy.action_frame == "camera":
-        from calibration.result_file import load_calibration
-
-        if not cfg.calibration.file:
-            raise ValueError(f"{loaded.path}: policy.action_frame is camera but calibration.file is not set")
-        t_base_cam = load_calibration(loaded.resolve(cfg.calibration.file)).T_base_cam
+    # the age and camera-serial warnings are for a real rig; a sim camera has no serial
+    t_base_cam = load_t_base_cam(loaded, cfg, "", lambda _warning: None)
     frame = ActionFrame(cfg.policy.action_frame, cfg.policy.rotation, t_base_cam)
     key = sim_state_key or default_sim_state_key(cfg.cameras[0].source or f"cogact/sim/{cfg.name}/camera")
     history = SimStateHistory(session, key)

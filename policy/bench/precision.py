@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from policy.action_model import ActionModel
-from policy.bench import _percentiles as _ms
+from policy.bench.suite import _percentiles as _ms
 from policy.inference_precision import DTYPES, resolve_inference_precision
 
 DEVIATION_INPUTS = 8

@@ -1,9 +1,9 @@
 """The openpi side of `cogact-bench runtime`: the real `openpi-client` (WebsocketClientPolicy), run by the
 interpreter of .venv-openpi (openpi-client pins numpy < 2), so it imports nothing of this project.
 
-    .venv-openpi/bin/python runtime/bench_openpi_client.py --port PORT --height H --width W
+    .venv-openpi/bin/python runtime/bench/openpi_runner.py --port PORT --height H --width W
 
-Speaks the bench's runner protocol on stdin / stdout (runtime/bench_transport.py): prints {"ready": true} once
+Speaks the bench's runner protocol on stdin / stdout (runtime/bench/transport.py): prints {"ready": true} once
 connected, then for each line "N" runs N infers of one H x W x 3 uint8 image + prompt and prints one JSON line
 {"lat_ms": [...], "cpu_s": process CPU seconds, "wall_s": ...}; "quit" ends it.
 """

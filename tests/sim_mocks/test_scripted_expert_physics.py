@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from policy.scripted import Phase, ScriptedPolicy
+from sim_mocks.scripted_expert import Phase, ScriptedPolicy
 from runtime.config.schema import GripperMapping
 from runtime.contracts import ActionChunk
 from runtime.ensemble import AdaptiveEnsembler, GripperMapper
@@ -16,7 +16,7 @@ from runtime.motion.frames import matrix_to_rotvec, project_to_so3
 from sim_mocks.sim_state import SimState
 from sim_mocks.tasks import TaskChecker
 from sim_mocks.world import SimWorld
-from tests.runtime_policy.test_scripted import FRAMES
+from tests.sim_mocks.test_scripted_expert import FRAMES
 
 DT = 0.2
 
