@@ -17,7 +17,7 @@ if ! .venv/bin/python -c "import torch, torchvision" 2>/dev/null; then
 fi
 $PIP install -e ".[franka,full-model,test,view]"
 # openpi-client in a venv of its own (it pins numpy < 2): the real client of `cogact-serve --openpi-listen` in the
-# tests (tests/runtime_policy/test_openpi_server.py). Its 0.1.2 wheel imports typing_extensions without declaring it.
+# tests (tests/policy_transport/test_openpi_server.py). Its 0.1.2 wheel imports typing_extensions without declaring it.
 if ! .venv-openpi/bin/python -c "import openpi_client.websocket_client_policy" 2>/dev/null; then
   [ -x .venv-openpi/bin/python ] || "$PYTHON" -m venv .venv-openpi
   .venv-openpi/bin/python -m pip --disable-pip-version-check -q install openpi-client==0.1.2 typing_extensions

@@ -75,7 +75,7 @@ def test_a_taken_estop_port_stops_the_start_with_the_field_named():
 
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
 def test_network_reset_only_over_mutual_tls(tmp_path):
-    from tests.runtime_policy.test_serve_cli import make_certificates
+    from tests.certificates import make_certificates
 
     c = make_certificates(tmp_path)
     port = free_tcp_port()

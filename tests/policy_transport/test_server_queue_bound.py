@@ -11,7 +11,7 @@ from policy.transport.keys import infer_key
 from policy.transport.server import MAX_QUEUED, PolicyServer
 from policy.transport.wire import Status, decode_reply, encode_request
 from runtime.zenoh_session import free_tcp_port, open_session
-from tests.runtime_policy.fake_server import FakePolicy
+from tests.policy_transport.fake_server import FakePolicy
 
 
 def test_a_flood_beyond_the_queue_is_answered_busy_with_its_own_ids():

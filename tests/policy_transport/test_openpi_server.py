@@ -25,7 +25,7 @@ from policy.transport.openpi_server import OpenpiServer, check_openpi_exposure, 
 from policy.transport.server import PolicyServer
 from runtime import child_process
 from runtime.zenoh_session import free_tcp_port, open_session
-from tests.runtime_policy.fake_server import FakePolicy
+from tests.policy_transport.fake_server import FakePolicy
 
 ROOT = Path(__file__).resolve().parents[2]
 OPENPI_PYTHON = ROOT / ".venv-openpi" / "bin" / "python"
@@ -186,7 +186,7 @@ def sim_image(tmp_path_factory) -> Path:
 @pytest.mark.slow
 def test_the_real_openpi_client_drives_cogact_serve(server_processes, openpi_python, sim_image):
     from policy.transport.client import ZenohPolicyClient
-    from tests.runtime_policy.test_transport import wait_for_server
+    from tests.waiting import wait_for_server
 
     zenoh_at, port = f"tcp/127.0.0.1:{free_tcp_port()}", free_tcp_port()
     server_processes(["-m", "policy.serve_cli", "--small-model", "policy/weights/cogact_small_sim.pt", "--threads",

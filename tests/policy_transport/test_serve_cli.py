@@ -5,42 +5,19 @@ from __future__ import annotations
 
 import shutil
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-from tests.runtime_policy.test_transport import wait_for_server
 
 from policy.serve_cli import is_loopback_endpoint, load_tls_config
 from policy.transport.client import ZenohPolicyClient
 from policy.transport.errors import PolicyError
 from runtime.contracts import Observation
-from runtime import child_process
 from runtime.zenoh_session import free_tcp_port
+from tests.certificates import make_certificates
+from tests.waiting import wait_for_server
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
-
-
-def make_certificates(d: Path) -> dict[str, Path]:
-    """A self-signed CA and a server certificate for localhost / 127.0.0.1 signed by it."""
-    def run(*args: str) -> None:
-        child_process.run(["openssl", *args], cwd=d, check=True, capture_output=True, timeout=60)
-
-    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out", "ca.pem", "-days", "2",
-        "-subj", "/CN=cogact-test-ca")
-    run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "server.key", "-out", "server.csr", "-subj", "/CN=localhost")
-    (d / "san.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n"
-                               "keyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=serverAuth\n")
-    run("x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
-        "-out", "server.pem", "-days", "2", "-extfile", "san.ext")
-    run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "client.key", "-out", "client.csr", "-subj", "/CN=robot")
-    (d / "client.ext").write_text("subjectAltName=DNS:robot\nbasicConstraints=CA:FALSE\n"
-                                  "keyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=clientAuth\n")
-    run("x509", "-req", "-in", "client.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial",
-        "-out", "client.pem", "-days", "2", "-extfile", "client.ext")
-    return {"ca": d / "ca.pem", "cert": d / "server.pem", "key": d / "server.key",
-            "client_cert": d / "client.pem", "client_key": d / "client.key"}
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +32,7 @@ def wait_meta(client: ZenohPolicyClient, timeout: float = 20.0) -> dict:
 def test_tls_round_trip_with_a_self_signed_certificate(server_processes, certs):
     port = free_tcp_port()
     endpoint = f"tls/localhost:{port}"
-    server_processes(["tests/runtime_policy/fake_server.py", "--listen", endpoint, "--tls-ca", str(certs["ca"]),
+    server_processes(["tests/policy_transport/fake_server.py", "--listen", endpoint, "--tls-ca", str(certs["ca"]),
                       "--tls-cert", str(certs["cert"]), "--tls-key", str(certs["key"])])
     img = np.full((224, 224, 3), 51, np.uint8)
     with ZenohPolicyClient(endpoint, prefix="test", timeout=2.0,
@@ -73,7 +50,7 @@ def test_tls_round_trip_with_a_self_signed_certificate(server_processes, certs):
 def test_untrusted_certificate_is_refused(server_processes, certs, tmp_path):
     other = make_certificates(tmp_path)  # a different CA
     endpoint = f"tls/localhost:{free_tcp_port()}"
-    server_processes(["tests/runtime_policy/fake_server.py", "--listen", endpoint, "--tls-ca", str(certs["ca"]),
+    server_processes(["tests/policy_transport/fake_server.py", "--listen", endpoint, "--tls-ca", str(certs["ca"]),
                       "--tls-cert", str(certs["cert"]), "--tls-key", str(certs["key"])])
     img = np.zeros((8, 8, 3), np.uint8)
     with ZenohPolicyClient(endpoint, prefix="test", timeout=0.5,
@@ -85,7 +62,7 @@ def test_untrusted_certificate_is_refused(server_processes, certs, tmp_path):
 
 def test_mutual_tls_needs_a_client_certificate(server_processes, certs):
     endpoint = f"tls/localhost:{free_tcp_port()}"
-    server_processes(["tests/runtime_policy/fake_server.py", "--listen", endpoint, "--tls-ca", str(certs["ca"]),
+    server_processes(["tests/policy_transport/fake_server.py", "--listen", endpoint, "--tls-ca", str(certs["ca"]),
                       "--tls-cert", str(certs["cert"]), "--tls-key", str(certs["key"]), "--mtls"])
     img = np.zeros((8, 8, 3), np.uint8)
     with ZenohPolicyClient(endpoint, prefix="test", timeout=2.0, tls={

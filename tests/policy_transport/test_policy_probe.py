@@ -15,7 +15,7 @@ from runtime import child_process
 from runtime.policy_probe import PolicyNotAnswering, wait_for_policy
 from runtime.zenoh_session import free_tcp_port
 
-FAKE = "tests/runtime_policy/fake_server.py"
+FAKE = "tests/policy_transport/fake_server.py"
 BIN = os.path.dirname(sys.executable)
 
 

@@ -1,7 +1,7 @@
 """A policy server process for the transport tests: the real PolicyServer around a deterministic fake policy, or a
 misbehaving raw queryable (garbage / stale replies). Prints READY once it serves, runs until SIGTERM.
 
-    python tests/runtime_policy/fake_server.py --listen tcp/127.0.0.1:PORT --mode normal|slow|garbage|stale
+    python tests/policy_transport/fake_server.py --listen tcp/127.0.0.1:PORT --mode normal|slow|garbage|stale
 """
 
 from __future__ import annotations

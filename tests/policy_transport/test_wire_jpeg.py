@@ -116,7 +116,7 @@ def test_a_flood_of_forged_jpegs_does_not_starve_a_real_request():
     from policy.transport.server import PolicyServer
     from runtime.contracts import Observation
     from runtime.zenoh_session import free_tcp_port, open_session
-    from tests.runtime_policy.test_transport import wait_for_server
+    from tests.waiting import wait_for_server
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     big = jpeg(2000, 2000, quality=30)

@@ -11,8 +11,9 @@ from policy.transport.client import ZenohPolicyClient
 from policy.transport.errors import PolicyReplyError, PolicyTimeout, PolicyUnavailable
 from runtime.contracts import Observation
 from runtime.zenoh_session import free_tcp_port
+from tests.waiting import wait_for_server
 
-FAKE = "tests/runtime_policy/fake_server.py"
+FAKE = "tests/policy_transport/fake_server.py"
 IMG = np.full((224, 224, 3), 51, dtype=np.uint8)  # mean 51 -> 0.2
 
 
@@ -29,17 +30,6 @@ def expected_row0() -> np.ndarray:
 @pytest.fixture
 def endpoint():
     return f"tcp/127.0.0.1:{free_tcp_port()}"
-
-
-def wait_for_server(client: ZenohPolicyClient, timeout: float = 10.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            return client.meta(timeout=0.5)
-        except PolicyUnavailable:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.05)
 
 
 def test_round_trip_meta_and_timing(server_processes, endpoint):

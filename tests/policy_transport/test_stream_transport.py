@@ -28,7 +28,7 @@ from policy.transport.wire import Status, decode_reply
 from runtime import child_process
 from runtime.contracts import Observation
 from runtime.zenoh_session import free_tcp_port, open_session
-from tests.runtime_policy.fake_server import FakePolicy
+from tests.policy_transport.fake_server import FakePolicy
 
 IMG = np.full((8, 8, 3), 51, np.uint8)  # FakePolicy: row 0 = 0.2 + 0.001 * column, gripper 1
 
@@ -115,7 +115,7 @@ def test_bad_endpoints_are_named(endpoint, message):
 
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
 def test_tls_and_mutual_tls(zenoh_server, tmp_path):
-    from tests.runtime_policy.test_serve_cli import make_certificates
+    from tests.certificates import make_certificates
 
     c = make_certificates(tmp_path)
     server_tls = {"listen_certificate": str(c["cert"]), "listen_private_key": str(c["key"]),

@@ -1,6 +1,6 @@
 """Runs in .venv-openpi (openpi-client pins numpy < 2): the real openpi-client against `cogact-serve --openpi-listen`.
 
-    .venv-openpi/bin/python tests/runtime_policy/openpi_client_check.py --port PORT --image IMAGE.npy --calls 50
+    .venv-openpi/bin/python tests/policy_transport/openpi_client_check.py --port PORT --image IMAGE.npy --calls 50
 
 Prints one JSON object: the metadata, one reply's actions, the error a bad request raises, what an oversize message
 gets, and the median round trip of `--calls` infers; the pytest side (test_openpi_server.py) checks it.
