@@ -16,7 +16,7 @@ import threading
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Protocol
 
 import numpy as np
 
@@ -30,30 +30,66 @@ from runtime.session import ControlSession, format_summary
 from runtime.sim_launcher import SimLaunchError
 from runtime.status_line import StatusPrinter
 
+if TYPE_CHECKING:  # the parts' types, for the reader and the type checker (each module imports them where it builds them)
+    from runtime.cli.exit_codes import ExitCode as _ExitCode
+    from runtime.contracts import JointState
+    from runtime.ensemble.base import Ensembler
+    from runtime.ensemble.gripper import GripperMapper
+    from runtime.motion.controller import MotionController
+    from runtime.policy_worker import PolicyWorker
+    from runtime.sim_launcher import SimProcess
+    from runtime.viewer.tap import SessionTap
+
 
 class LaunchError(RuntimeError):
     """A part could not be started; the message says which and why."""
 
 
+class GripperChannel(Protocol):
+    """Where the session sends gripper requests: GripperCommander (its own thread: some vendors block) or, on
+    simulated time, runtime/sim_time/session.py's InlineGripper."""
+
+    def request(self, opening: float, force: float | None = None) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class MotionAgent(Protocol):
+    """A motion source run instead of the policy worker (the calibration wizard, calibration/session_agent.py; the
+    calls and their threads: runtime/session.py's docstring)."""
+
+    def start(self) -> None: ...
+
+    def step(self, now: float, state: JointState, motion: MotionController) -> None: ...
+
+    def finished(self) -> tuple[str, _ExitCode] | None: ...
+
+    def abort(self, reason: str) -> None: ...
+
+    def stop(self, reason: str) -> None: ...
+
+
 @dataclass
 class SessionParts:
+    """Everything a ControlSession runs, built by the caller (cogact-run, simulated time, the in-process harness, the
+    calibration wizard). A session runs either the policy (worker + ensembler + gripper_mapper) or an agent."""
+
     cfg: RobotConfig
     driver: RobotDriver
     camera: Camera
-    motion: Any
-    ensembler: Any
-    gripper_mapper: Any
-    gripper: GripperCommander
-    worker: Any
+    motion: MotionController
+    ensembler: Ensembler | None  # None with an agent
+    gripper_mapper: GripperMapper | None  # None with an agent
+    gripper: GripperChannel
+    worker: PolicyWorker | None  # None with an agent
     estop_latch: EStopLatch
     t_base_cam: np.ndarray | None
-    recorder: Any = None
+    recorder: SessionTap | None = None  # the recorder and / or the viewer, at their hand-over points
     task_checker: Callable[[], tuple[bool, str]] | None = None
-    sim: Any = None
-    zenoh: Any = None
+    sim: SimProcess | None = None  # the simulator process of a sim profile run by cogact-run
+    zenoh: Any = None  # the zenoh session (zenoh.Session) the parts share, if any
     extras: dict = field(default_factory=dict)
-    #: a motion source run instead of the policy worker (the calibration wizard; see runtime/session.py)
-    agent: Any = None
+    agent: MotionAgent | None = None
 
 
 # ------------------------------------------------------------------------------------------------------ parts
@@ -200,12 +236,12 @@ def sim_task_checker(zenoh_session, sim) -> Callable[[], tuple[bool, str]]:
 
 
 def session_limits(cfg: RobotConfig) -> dict[str, list[float]]:
-    """The joint range and speed limits the motion core enforces (rad, rad/s), as recorded in a log's meta."""
-    from runtime.motion.controller import hard_joint_range
+    """The joint range and speed limits the motion core enforces (rad, rad/s), as recorded in a log's meta: the hard
+    range, the final guard's (runtime/limits.py)."""
+    from runtime.limits import RobotLimits
 
-    lo, hi = hard_joint_range(cfg)
-    return {"q_min": np.asarray(lo, float).tolist(), "q_max": np.asarray(hi, float).tolist(),
-            "dq_max": np.asarray(cfg.velocity_limits(), float).tolist()}
+    lim = RobotLimits.from_config(cfg)
+    return {"q_min": lim.q_min_hard.tolist(), "q_max": lim.q_max_hard.tolist(), "dq_max": lim.v_max.tolist()}
 
 
 def ensemble_facts(cfg: RobotConfig, ensembler: Any) -> dict[str, Any]:

@@ -28,7 +28,7 @@ from runtime.ensemble.gripper import GripperMapper
 from runtime.estop import EStopLatch
 from runtime.gripper_commander import GripperCommander
 from runtime.kinematics import ArmKinematics
-from runtime.motion.controller import hard_joint_range
+from runtime.limits import RobotLimits
 from runtime.motion.frames import ActionFrame
 from runtime.policy_worker import PolicyWorker
 from runtime.session import ControlSession
@@ -105,28 +105,12 @@ class Harness:
             c()
 
     def check_command_stream(self) -> list[str]:
-        """Limit violations in everything the driver was sent: joint range, velocity, acceleration, jerk."""
-        cfg = self.parts.cfg
-        lo, hi = hard_joint_range(cfg)
-        v, a, j = cfg.velocity_limits(), cfg.acceleration_limits(), cfg.jerk_limits()
+        """Limit violations in everything the driver was sent: finite, hard joint range, velocity, acceleration, and
+        the jerk between consecutive commands at CONTROL_HZ within 5 % (RobotLimits.command_violations)."""
         cmds = self.driver.commands
-        q = np.array([c.q for c in cmds])
-        dq = np.array([c.dq for c in cmds])
-        ddq = np.array([c.ddq for c in cmds])
-        bad = []
-        if not np.all(np.isfinite(q)):
-            bad.append("non-finite command")
-        if np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9):
-            bad.append("joint range")
-        if np.any(np.abs(dq) > v * (1 + 1e-6) + 1e-9):
-            bad.append(f"velocity {np.max(np.abs(dq) / v):.3f} x limit")
-        if np.any(np.abs(ddq) > a * (1 + 1e-6) + 1e-9):
-            bad.append(f"acceleration {np.max(np.abs(ddq) / a):.3f} x limit")
-        dt = 1.0 / CONTROL_HZ
-        jerk = np.abs(np.diff(ddq, axis=0)) / dt
-        if len(jerk) and np.any(jerk > j * 1.05):
-            bad.append(f"jerk {np.max(jerk / j):.3f} x limit")
-        return bad
+        return RobotLimits.from_config(self.parts.cfg).command_violations(
+            np.array([c.q for c in cmds]), np.array([c.dq for c in cmds]), np.array([c.ddq for c in cmds]),
+            dt=1.0 / CONTROL_HZ, jerk_rel_tol=0.05)
 
 
 def build_harness(robot: str = "franka_sim", instruction: str = "put the red block on the blue plate",

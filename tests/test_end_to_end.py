@@ -36,16 +36,14 @@ def start_server(source: list[str], endpoint: str, start_timeout_s: float = 60.0
 
 
 def check_recorded_commands_within_limits(robot: str, rec) -> None:
-    """Every command the driver was sent: inside the joint range, velocity and acceleration limits."""
+    """Every command the driver was sent: finite, inside the hard joint range, velocity and acceleration limits
+    (RobotLimits.command_violations, default tolerances; given no command period it does not check the jerk)."""
     from runtime.config import load_robot_config
-    from runtime.motion.controller import hard_joint_range
+    from runtime.limits import RobotLimits
 
-    cfg = load_robot_config(robot).config
-    lo, hi = hard_joint_range(cfg)
-    q, dq, ddq = rec["command_q"], rec["command_dq"], rec["command_ddq"]
-    assert np.all(np.isfinite(q)) and np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9)
-    assert np.all(np.abs(dq) <= cfg.velocity_limits() * (1 + 1e-6) + 1e-9)
-    assert np.all(np.abs(ddq) <= cfg.acceleration_limits() * (1 + 1e-6) + 1e-9)
+    limits = RobotLimits.from_config(load_robot_config(robot).config)
+    bad = limits.command_violations(rec["command_q"], rec["command_dq"], rec["command_ddq"])
+    assert not bad, bad
 
 
 @pytest.mark.slow

@@ -16,6 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from runtime.endpoint_access import check_exposure, is_mutual_tls
+from runtime.limits import RobotLimits
 from runtime.vendor_limits import ARMS, arm_limits
 
 Vec3 = tuple[float, float, float]
@@ -517,23 +518,26 @@ class RobotConfig(Strict):
                 f"not below watchdog.brake_after_s ({wd.brake_after_s})")
         return self
 
-    # -- derived limits (vendor values tightened by this file) ---------------------------------------------------
+    # -- derived limits: runtime/limits.py's RobotLimits computes them (vendor values tightened by this file) -------
     def joint_limits(self) -> tuple[np.ndarray, np.ndarray]:
-        """Joint range after the YAML's explicit range and its margin: what IK, the filter and the guard enforce."""
-        vendor = arm_limits(self.robot.model)
-        lo = np.array(self.limits.q_min if self.limits.q_min is not None else vendor.q_min, dtype=float)
-        hi = np.array(self.limits.q_max if self.limits.q_max is not None else vendor.q_max, dtype=float)
-        m = self.limits.joint_margin_rad
-        return lo + m, hi - m
+        """The margined joint range (``RobotLimits.q_min`` / ``q_max``): the YAML's explicit range or the vendor's,
+        less ``limits.joint_margin_rad`` on each side. The IK, the safety filter, the smoother and the stop check keep
+        to it; the final guard enforces the range without the margin (``RobotLimits.q_min_hard`` / ``q_max_hard``,
+        runtime/limits.py says why)."""
+        lim = RobotLimits.from_config(self)
+        return lim.q_min, lim.q_max
 
     def velocity_limits(self) -> np.ndarray:
-        return arm_limits(self.robot.model).dq_max * self.limits.velocity_scale
+        """``RobotLimits.v_max``: the vendor's joint speeds times ``limits.velocity_scale`` (rad/s)."""
+        return RobotLimits.from_config(self).v_max
 
     def acceleration_limits(self) -> np.ndarray:
-        return arm_limits(self.robot.model).ddq_max * self.limits.acceleration_scale
+        """``RobotLimits.a_max``: the vendor's joint accelerations times ``limits.acceleration_scale`` (rad/s^2)."""
+        return RobotLimits.from_config(self).a_max
 
     def jerk_limits(self) -> np.ndarray:
-        return arm_limits(self.robot.model).jerk_max * self.limits.jerk_scale
+        """``RobotLimits.j_max``: the vendor's joint jerks times ``limits.jerk_scale`` (rad/s^3)."""
+        return RobotLimits.from_config(self).j_max
 
 
 class SimScene(Strict):

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from runtime.contracts import JointCommand, JointState, SafetyAction, SafetyEvent, SafetyLog
+from runtime.limits import RobotLimits
 from runtime.motion.frames import ActionFrame
 from runtime.motion.guard import FinalGuard
 from runtime.motion.ik import IKResult, PlacoIK
@@ -47,7 +48,6 @@ from runtime.motion.stop_check import StopCheck
 from runtime.motion.target import CartesianTarget, PoseInterpolator, TargetLimits
 from runtime.motion.timing import StageTimer
 from runtime.motion.vec import all_true
-from runtime.vendor_limits import arm_limits
 
 
 STOP_CHECK_BOX_MARGIN_M = 0.001
@@ -77,11 +77,11 @@ class ControllerStatus:
 
 
 def hard_joint_range(cfg) -> tuple[np.ndarray, np.ndarray]:
-    """The joint range without the margin (the YAML's explicit range or the vendor's): what the guard enforces."""
-    vendor = arm_limits(cfg.robot.model)
-    lo = np.array(cfg.limits.q_min if cfg.limits.q_min is not None else vendor.q_min, dtype=float)
-    hi = np.array(cfg.limits.q_max if cfg.limits.q_max is not None else vendor.q_max, dtype=float)
-    return lo, hi
+    """``RobotLimits.q_min_hard`` / ``q_max_hard``: the YAML's explicit range or the vendor's, without the margin -
+    what the final guard enforces (the other layers keep to the margined range, ``cfg.joint_limits()``; why:
+    runtime/limits.py)."""
+    lim = RobotLimits.from_config(cfg)
+    return lim.q_min_hard, lim.q_max_hard
 
 
 class MotionController:
@@ -112,24 +112,25 @@ class MotionController:
         self.status = ControllerStatus()
         self.timer = StageTimer()
 
+        #: every layer's limits, computed once (runtime/limits.py: the margined joint range for the IK, the filter,
+        #: the smoother and the stop check; the hard range for the guard)
+        self.limits = lim = RobotLimits.from_config(cfg)
         self.frame = ActionFrame(cfg.policy.action_frame, cfg.policy.rotation, t_base_cam)
-        self.target = CartesianTarget(TargetLimits.from_config(cfg), self._emit_target)
+        self.target = CartesianTarget(TargetLimits.from_limits(lim), self._emit_target)
         self.interp = PoseInterpolator()
         if urdf is None:
             from runtime.kinematics import urdf_path
 
             urdf = str(urdf_path(cfg.robot.model))
-        self.ik = PlacoIK.from_config(cfg, urdf, self.dt * self.ik_every, self_collision=self_collision)
-        self.filter = SafetyFilter(FilterLimits.from_config(cfg, self.dt), filter_solver)
-        v, a, j = cfg.velocity_limits(), cfg.acceleration_limits(), cfg.jerk_limits()
+        self.ik = PlacoIK.from_config(cfg, urdf, self.dt * self.ik_every, self_collision=self_collision, limits=lim)
+        self.filter = SafetyFilter(FilterLimits.from_limits(lim, self.dt), filter_solver)
+        v, a, j = lim.v_max, lim.a_max, lim.j_max
         self.smoother = JointSmoother(self.dt, v, a, j)
-        self.smoother.set_position_guard(*cfg.joint_limits())
-        tl = TargetLimits.from_config(cfg)
+        self.smoother.set_position_guard(lim.q_min, lim.q_max)
         # the box less STOP_CHECK_BOX_MARGIN_M: room for the joint servos' tracking error around the command
-        self.stop_check = StopCheck(kinematics, self.dt, v, a, j, *cfg.joint_limits(),
-                                    tl.box_min + STOP_CHECK_BOX_MARGIN_M, tl.box_max - STOP_CHECK_BOX_MARGIN_M)
-        lo, hi = hard_joint_range(cfg)
-        self.guard = FinalGuard(lo, hi, v, a, j, self.dt)
+        self.stop_check = StopCheck(kinematics, self.dt, v, a, j, lim.q_min, lim.q_max,
+                                    lim.box_min + STOP_CHECK_BOX_MARGIN_M, lim.box_max - STOP_CHECK_BOX_MARGIN_M)
+        self.guard = FinalGuard(lim.q_min_hard, lim.q_max_hard, v, a, j, self.dt)
 
         n = kinematics.dof
         self._q_shape = (n,)

@@ -4,8 +4,8 @@ Each control tick solves one QP (placo's ``KinematicsSolver``) for a joint step 
 previous joint reference):
 
     min_dq   w_tcp |J dq - e_tcp(q)|^2 + w_post |dq - (q_home - q)|^2 + lambda |dq|^2
-    s.t.     q_min + m <= q + dq <= q_max - m        (joint limits with the YAML's margin, cfg.joint_limits())
-             |dq_i| <= v_i dt                        (joint velocity limits, cfg.velocity_limits())
+    s.t.     q_min + m <= q + dq <= q_max - m        (joint limits with the YAML's margin, RobotLimits.q_min / q_max)
+             |dq_i| <= v_i dt                        (joint velocity limits, RobotLimits.v_max)
              d_ij(q) + J_ij dq >= d_safe             (optional self-collision pairs, placo's linearized distances)
 
 ``e_tcp`` is the TCP frame task's 6-D pose error (placo "soft" frame task: position weight 1, orientation weight
@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import placo
 
+from runtime.limits import RobotLimits
 from runtime.motion.frames import rotation_angle
 from runtime.motion.vec import all_true, any_true
 
@@ -282,15 +283,26 @@ class PlacoIK:
         )
 
     @classmethod
-    def from_config(cls, cfg, urdf: str | os.PathLike, dt: float, *, self_collision: bool = False) -> "PlacoIK":
-        lo, hi = cfg.joint_limits()
+    def from_config(
+        cls,
+        cfg,
+        urdf: str | os.PathLike,
+        dt: float,
+        *,
+        self_collision: bool = False,
+        limits: RobotLimits | None = None,
+    ) -> "PlacoIK":
+        """The IK of ``cfg``'s arm within ``limits`` (the margined joint range and ``v_max``; the controller passes
+        its own, else they are computed from ``cfg``)."""
+        if limits is None:
+            limits = RobotLimits.from_config(cfg)
         return cls(
             urdf,
             tcp_frame=cfg.robot.tcp_frame,
             dt=dt,
-            q_min=lo,
-            q_max=hi,
-            v_max=cfg.velocity_limits(),
+            q_min=limits.q_min,
+            q_max=limits.q_max,
+            v_max=limits.v_max,
             home_q=home_configuration(cfg),
             self_collision=self_collision,
         )

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from runtime.limits import RobotLimits
 from runtime.motion.vec import all_true, any_true
 
 N_TCP_ROWS = 3
@@ -78,25 +79,25 @@ class FilterLimits:
     tcp_brake_accel: float = 0.5  # m/s^2, the TCP deceleration the workspace bound plans with
 
     @classmethod
-    def from_config(cls, cfg, dt: float, margin_m: float = 0.005) -> "FilterLimits":
-        lim = cfg.limits
-        lo, hi = cfg.joint_limits()
-        bmin = np.array(lim.workspace.min, dtype=float)
-        bmax = np.array(lim.workspace.max, dtype=float)
-        bmin[2] = max(bmin[2], lim.table_height_m + lim.table_clearance_m)
+    def from_limits(cls, limits: RobotLimits, dt: float, margin_m: float = 0.005) -> "FilterLimits":
+        """The filter's share of the arm's limits (the margined joint range) at the tick ``dt``."""
         return cls(
-            q_min=lo,
-            q_max=hi,
-            v_max=cfg.velocity_limits(),
-            a_max=cfg.acceleration_limits(),
-            j_max=cfg.jerk_limits(),
-            box_min=bmin,
-            box_max=bmax,
-            max_tcp_speed=lim.max_tcp_speed_m_s,
+            q_min=limits.q_min,
+            q_max=limits.q_max,
+            v_max=limits.v_max,
+            a_max=limits.a_max,
+            j_max=limits.j_max,
+            box_min=limits.box_min,
+            box_max=limits.box_max,
+            max_tcp_speed=limits.max_tcp_speed_m_s,
             dt=dt,
             margin_m=margin_m,
             damper_gain=min(20.0, 1.0 / dt),
         )
+
+    @classmethod
+    def from_config(cls, cfg, dt: float, margin_m: float = 0.005) -> "FilterLimits":
+        return cls.from_limits(RobotLimits.from_config(cfg), dt, margin_m)
 
 
 @dataclass

@@ -3,7 +3,7 @@
 One ``Ruckig.update()`` per control tick (ruckig's online trajectory generation): the current state is ruckig's own
 previous output (position, velocity, acceleration), so the command stream is continuous to the acceleration and each
 tick's change of acceleration is at most ``j_max * dt``. Per-joint limits are the vendor's scaled by the YAML
-(``cfg.velocity_limits()``, ``acceleration_limits()``, ``jerk_limits()``).
+(``RobotLimits.v_max``, ``a_max``, ``j_max``, runtime/limits.py), the position guard its margined joint range.
 
 * tracking: ruckig's *velocity* interface, target velocity ``dq_ref + k (q_ref - (q + dq dt))`` (the reference against the predicted position at the output's time): the
   reference's velocity fed

@@ -25,6 +25,7 @@ from typing import Callable
 import numpy as np
 
 from runtime.contracts import SafetyAction
+from runtime.limits import RobotLimits
 from runtime.motion.frames import matrix_to_rotvec, rotation_angle, rotvec_to_matrix, rotvec_xyz_to_matrix
 
 EmitFn = Callable[[str, str, SafetyAction], None]
@@ -40,11 +41,10 @@ class TargetLimits:
     max_lead_rad: float
 
     @classmethod
-    def from_config(cls, cfg) -> "TargetLimits":
-        lim = cfg.limits
-        lo = np.array(lim.workspace.min, dtype=float)
-        hi = np.array(lim.workspace.max, dtype=float)
-        lo[2] = max(lo[2], lim.table_height_m + lim.table_clearance_m)
+    def from_limits(cls, limits: RobotLimits) -> "TargetLimits":
+        """The target's share of the arm's limits. A box with no height is refused here too: the schema refuses it
+        in a YAML, but a config changed with ``model_copy`` is not validated again."""
+        lo, hi = limits.box_min, limits.box_max
         if lo[2] >= hi[2]:
             raise ValueError(
                 f"limits.table_height_m + table_clearance_m ({lo[2]:.3f} m) leaves no room below workspace.max.z "
@@ -53,11 +53,15 @@ class TargetLimits:
         return cls(
             box_min=lo,
             box_max=hi,
-            max_step_translation_m=lim.max_step_translation_m,
-            max_step_rotation_rad=lim.max_step_rotation_rad,
-            max_lead_m=lim.max_target_lead_m,
-            max_lead_rad=lim.max_target_lead_rad,
+            max_step_translation_m=limits.max_step_translation_m,
+            max_step_rotation_rad=limits.max_step_rotation_rad,
+            max_lead_m=limits.max_target_lead_m,
+            max_lead_rad=limits.max_target_lead_rad,
         )
+
+    @classmethod
+    def from_config(cls, cfg) -> "TargetLimits":
+        return cls.from_limits(RobotLimits.from_config(cfg))
 
 
 def cap_delta(dp: np.ndarray, dR: np.ndarray, max_t: float, max_r: float) -> tuple[np.ndarray, np.ndarray, str]:

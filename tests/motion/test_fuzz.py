@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from runtime.contracts import JointState, SafetyAction
-from runtime.motion.controller import MotionController, Mode, hard_joint_range
+from runtime.limits import RobotLimits
+from runtime.motion.controller import MotionController, Mode
 from runtime.motion.ik import home_configuration
 
 from_scene = {"franka_sim": "franka_table", "realman_sim": "realman_table"}
@@ -26,14 +27,6 @@ TICKS = 10_000
 MUJOCO_TICKS = TICKS  # about 5 s per arm: physics at the command period costs about as much as the controller
 MEASURED_TOL_M = 0.010
 TOL = 1e-3  # relative, for rounding in the finite differences
-
-
-def box_of(cfg):
-    lim = cfg.limits
-    lo = np.array(lim.workspace.min, dtype=float)
-    hi = np.array(lim.workspace.max, dtype=float)
-    lo[2] = max(lo[2], lim.table_height_m + lim.table_clearance_m)
-    return lo, hi
 
 
 class Fuzzer:
@@ -134,19 +127,15 @@ def check_stream(cfg, ctrl, cmds, tcp, kin=None, measured_tol_m: float = 0.0):
     checked with zero tolerance as well and ``tcp`` (measured) within ``measured_tol_m``."""
     q, dq, ddq = cmds[:, 0], cmds[:, 1], cmds[:, 2]
     dt = ctrl.dt
-    assert np.all(np.isfinite(cmds))
-    lo, hi = hard_joint_range(cfg)
-    assert np.all(q >= lo) and np.all(q <= hi), "command outside the joint range"
-    mlo, mhi = cfg.joint_limits()
-    intrusion = max(float(np.max(mlo - q)), float(np.max(q - mhi)), 0.0)
-    assert intrusion < 0.5 * cfg.limits.joint_margin_rad, f"{intrusion:.4f} rad into the margin"
-    v, a, j = cfg.velocity_limits(), cfg.acceleration_limits(), cfg.jerk_limits()
-    assert np.all(np.abs(dq) <= v * (1 + TOL))
-    assert np.all(np.abs(ddq) <= a * (1 + TOL))
-    assert np.all(np.abs(np.diff(q, axis=0)) / dt <= v * (1 + TOL)), "finite-difference velocity"
-    assert np.all(np.abs(np.diff(dq, axis=0)) / dt <= a * (1 + TOL)), "finite-difference acceleration"
-    assert np.all(np.abs(np.diff(ddq, axis=0)) / dt <= j * (1 + TOL)), "finite-difference jerk"
-    blo, bhi = box_of(cfg)
+    lim = RobotLimits.from_config(cfg)
+    # finite, the hard range exactly, dq / ddq and the finite-difference jerk within TOL
+    bad = lim.command_violations(q, dq, ddq, dt, abs_tol=0.0, rel_tol=TOL, jerk_rel_tol=TOL)
+    assert not bad, bad
+    intrusion = max(float(np.max(lim.q_min - q)), float(np.max(q - lim.q_max)), 0.0)
+    assert intrusion < 0.5 * lim.joint_margin_rad, f"{intrusion:.4f} rad into the margin"
+    assert np.all(np.abs(np.diff(q, axis=0)) / dt <= lim.v_max * (1 + TOL)), "finite-difference velocity"
+    assert np.all(np.abs(np.diff(dq, axis=0)) / dt <= lim.a_max * (1 + TOL)), "finite-difference acceleration"
+    blo, bhi = lim.box_min, lim.box_max
     if kin is not None:
         p_cmd = np.array([kin.fk(qk)[:3, 3] for qk in q])
         out_cmd = np.maximum(blo - p_cmd, p_cmd - bhi).max()

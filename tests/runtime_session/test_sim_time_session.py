@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from runtime.cli.exit_codes import ExitCode
-from runtime.motion.controller import hard_joint_range
+from runtime.limits import RobotLimits
 from runtime.policy_worker import PolicyState
 from runtime.sim_time.session import SimTimeOptions, SimTimeRun
 
@@ -97,12 +97,10 @@ def test_the_scripted_expert_does_its_task_in_simulated_time(robot):
         assert res.outcome.task_success
         kinds = {e.kind for e in run.parts.motion.events.events}
         assert not kinds & {"guard_violation", "following_error", "stale_joint_state", "loop_overrun"}, kinds
-        cfg = run.cfg
-        lo, hi = hard_joint_range(cfg)
-        q = np.array([c.q for c in run.driver.commands])
-        dq = np.array([c.dq for c in run.driver.commands])
-        assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9)
-        assert np.all(np.abs(dq) <= cfg.velocity_limits() * (1 + 1e-6) + 1e-9)
+        cmds = run.driver.commands
+        bad = RobotLimits.from_config(run.cfg).command_violations(
+            np.array([c.q for c in cmds]), np.array([c.dq for c in cmds]), np.array([c.ddq for c in cmds]))
+        assert not bad, bad
         assert res.sim_s < 40.0 and res.ticks == round(res.sim_s * run.cfg.rates.control_hz)
 
 
