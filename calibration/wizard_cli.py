@@ -154,7 +154,7 @@ def _calibrate(loaded, cfg, args, out: Path, sim_board: BoardSpec, stack: ExitSt
     from calibration.wizard import CalibrationWizard, WizardError, WizardOptions
     from runtime.app import (SessionParts, connect_driver, make_motion_controller, open_estop, open_transport,
                              start_camera, start_estop_sources, start_simulator, stop_session_on_signals)
-    from runtime.gripper_commander import GripperCommander
+    from runtime.gripper import gripper_channel
     from runtime.kinematics import ArmKinematics
     from runtime.session import ControlSession
     from runtime.status_line import StatusPrinter
@@ -182,7 +182,7 @@ def _calibrate(loaded, cfg, args, out: Path, sim_board: BoardSpec, stack: ExitSt
     motion = make_motion_controller(calibration_config(cfg), kin, None)
     driver = connect_driver(cfg, sim, stack, _log)
     gripper_errors: list[Exception] = []
-    gripper = GripperCommander(driver.set_gripper, gripper_errors.append)  # the wizard never moves the gripper
+    gripper = gripper_channel(driver.gripper, gripper_errors.append)  # the wizard never moves the gripper
     stack.callback(gripper.close)
     start_estop_sources(cfg, zsession, latch, stack, _log)
     agent = SessionMotion(cfg.rates.control_hz, cfg.rates.policy_period_s)

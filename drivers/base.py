@@ -58,13 +58,11 @@ class RobotDriver(abc.ABC):
     def command(self, cmd: JointCommand) -> None:
         """Send one joint command (already limited and checked by the runtime's safety layers)."""
 
+    @property
     @abc.abstractmethod
-    def set_gripper(self, opening: float, force: float | None = None) -> None:
-        """Move the gripper to a normalized opening (1 open, 0 closed); with `force` (N), grasp."""
-
-    @abc.abstractmethod
-    def gripper_state(self) -> GripperState:
-        """The gripper's latest state."""
+    def gripper(self) -> Gripper | None:
+        """The gripper this arm's controller drives, as a `Gripper` (the same object on every call), or None: the
+        arm has none, or the robot YAML puts it on a device of its own (`driver.gripper: none` / `can`)."""
 
     @abc.abstractmethod
     def stop(self) -> None:
@@ -123,16 +121,26 @@ class Camera(abc.ABC):
 
 
 class Gripper(abc.ABC):
-    """A stand-alone gripper (e.g. on a CAN bus), when the arm controller does not own it."""
+    """A gripper, the session's one way to it: a device of its own (the CAN gripper, drivers/can_gripper/) or the
+    one an arm controller drives (`RobotDriver.gripper`: Realman's tool-port gripper, the Franka Hand, MuJoCo's).
+
+    The runtime posts its openings through runtime/gripper/commander.py (a thread of its own: some vendors' calls
+    block until the fingers stop). An arm's own gripper shares the arm driver's link: its `connect()` only checks
+    that the driver is connected, and its `close()` leaves the link to the driver."""
 
     @abc.abstractmethod
-    def connect(self) -> None: ...
+    def connect(self) -> None:
+        """Open the gripper's link (an arm's own gripper: check the arm driver is connected)."""
 
     @abc.abstractmethod
-    def set_opening(self, opening: float, force: float | None = None) -> None: ...
+    def set_opening(self, opening: float, force: float | None = None) -> None:
+        """Move to a normalized opening (1 open, 0 closed); with `force`, grasp (in the device's unit: N, or the
+        CAN gripper's protocol effort in N m)."""
 
     @abc.abstractmethod
-    def state(self) -> GripperState: ...
+    def state(self) -> GripperState:
+        """The gripper's latest state."""
 
     @abc.abstractmethod
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Release the gripper's link (an arm's own gripper: nothing, the arm driver owns it). Safe to call twice."""

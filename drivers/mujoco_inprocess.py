@@ -12,17 +12,50 @@ the driver feeds the command's velocity forward: MuJoCo's position actuator appl
 ``u = q_cmd + ((kv + b) / kp) dq_cmd``; without it the arm would lag by ``(kv + b) / kp`` (about 50 ms) behind the
 command. (Gravity is compensated in the model, ``gravcomp``.)
 
+The gripper is the world's finger actuator (``MujocoGripper``, the driver's ``gripper``): a position target, so a
+grasp's force is not modelled.
+
 Every command is kept in ``commands`` (when ``record=True``) so tests can check the stream.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 
-from drivers.base import ConnectionLost, DriverError, GripperState, RobotDriver
+from drivers.base import ConnectionLost, DriverError, Gripper, GripperState, RobotDriver
 from runtime.contracts import JointCommand, JointState
+
+
+class MujocoGripper(Gripper):
+    """The SimWorld's gripper: a normalized opening target (clipped to [0, 1]; ``force`` is ignored), ``moving``
+    while the measured opening is more than 0.02 from it, never ``grasped`` (not sensed). The driver owns the world."""
+
+    def __init__(self, world, need: Callable[[], None]) -> None:
+        """``need``: raises ConnectionLost while the driver is not connected."""
+        self.world = world
+        self._need = need
+        self._target = 1.0
+
+    def connect(self) -> None:
+        self._need()
+
+    def set_opening(self, opening: float, force: float | None = None) -> None:
+        self._need()
+        if not math.isfinite(opening):
+            raise DriverError(f"gripper opening must be finite, got {opening}")
+        self._target = min(1.0, max(0.0, float(opening)))
+        self.world.set_gripper(self._target)
+
+    def state(self) -> GripperState:
+        w = self.world
+        opening = w.gripper_opening()
+        return GripperState(opening, grasped=False, t=w.time, moving=abs(opening - self._target) > 0.02)
+
+    def close(self) -> None:
+        pass
 
 
 class MujocoInProcessDriver(RobotDriver):
@@ -44,7 +77,7 @@ class MujocoInProcessDriver(RobotDriver):
         self.record = record
         self.commands: list[JointCommand] = []
         self._connected = False
-        self._gripper_target = 1.0
+        self._gripper = MujocoGripper(world, self._need)
 
     @classmethod
     def for_scene(cls, scene: str, seed: int = 0, **kw) -> "MujocoInProcessDriver":
@@ -74,7 +107,7 @@ class MujocoInProcessDriver(RobotDriver):
         self.world.step(self.substeps)
 
     def apply_command(self, cmd: JointCommand) -> None:
-        """command() without the physics step: the servo targets (and gripper) for the next command period."""
+        """command() without the physics step: the servo targets for the next command period."""
         self._need()
         q = np.asarray(cmd.q, dtype=float)
         if q.shape != (7,) or not np.all(np.isfinite(q)):
@@ -86,20 +119,10 @@ class MujocoInProcessDriver(RobotDriver):
             if dq.shape == (7,) and np.all(np.isfinite(dq)):
                 q = q + self._ff * dq
         self.world.set_joint_targets(q)
-        if cmd.gripper is not None:
-            self.set_gripper(cmd.gripper)
 
-    def set_gripper(self, opening: float, force: float | None = None) -> None:
-        self._need()
-        if not math.isfinite(opening):
-            raise DriverError(f"gripper opening must be finite, got {opening}")
-        self._gripper_target = min(1.0, max(0.0, float(opening)))
-        self.world.set_gripper(self._gripper_target)
-
-    def gripper_state(self) -> GripperState:
-        w = self.world
-        opening = w.gripper_opening()
-        return GripperState(opening, grasped=False, t=w.time, moving=abs(opening - self._gripper_target) > 0.02)
+    @property
+    def gripper(self) -> MujocoGripper:
+        return self._gripper
 
     def step_idle(self) -> None:
         """Advance one command period without a new command (a stale or dropped tick)."""

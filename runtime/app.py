@@ -20,12 +20,12 @@ from typing import TYPE_CHECKING, Any, Callable, Protocol
 
 import numpy as np
 
-from drivers.base import Camera, DriverError, RobotDriver
+from drivers.base import Camera, DriverError, Gripper, RobotDriver
 from runtime.cli.exit_codes import ExitCode
 from runtime.config.load import ConfigError, LoadedConfig
 from runtime.config.schema import RobotConfig
 from runtime.estop import CanEStop, EStopLatch, KeyboardEStop, ZenohEStop
-from runtime.gripper_commander import GripperCommander
+from runtime.gripper import gripper_channel
 from runtime.session import ControlSession, format_summary
 from runtime.sim_launcher import SimLaunchError
 from runtime.status_line import StatusPrinter
@@ -34,7 +34,7 @@ if TYPE_CHECKING:  # the parts' types, for the reader and the type checker (each
     from runtime.cli.exit_codes import ExitCode as _ExitCode
     from runtime.contracts import JointState
     from runtime.ensemble.base import Ensembler
-    from runtime.ensemble.gripper import GripperMapper
+    from runtime.gripper import GripperMapper
     from runtime.motion.controller import MotionController
     from runtime.policy_worker import PolicyWorker
     from runtime.sim_launcher import SimProcess
@@ -46,8 +46,9 @@ class LaunchError(RuntimeError):
 
 
 class GripperChannel(Protocol):
-    """Where the session sends gripper requests: GripperCommander (its own thread: some vendors block) or, on
-    simulated time, runtime/sim_time/session.py's InlineGripper."""
+    """Where the session sends gripper requests (runtime/gripper/): GripperCommander over the arm's or the CAN
+    gripper (its own thread: some vendors block), NoGripper for an arm without one, or, on simulated time,
+    runtime/sim_time/session.py's InlineGripper."""
 
     def request(self, opening: float, force: float | None = None) -> None: ...
 
@@ -151,7 +152,7 @@ def make_driver(cfg: RobotConfig, overrides: dict) -> RobotDriver:
         from drivers.franka.driver import FrankaDriver
 
         return FrankaDriver(dcfg, limits, command_period=1.0 / cfg.rates.control_hz,
-                            grasp_force_n=cfg.gripper.grasp_force_n, stale_after_s=cfg.watchdog.driver_silence_s)
+                            stale_after_s=cfg.watchdog.driver_silence_s)
     if dcfg.type == "mujoco":
         raise LaunchError("driver.type 'mujoco' is the in-process test driver; run a sim profile (realman_sim, franka_sim) instead")
     raise LaunchError(f"unknown driver.type {dcfg.type!r}")
@@ -389,7 +390,7 @@ def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[s
     motion = make_motion_controller(cfg, kin, t_base_cam)
 
     from runtime.ensemble.factory import build_ensembler
-    from runtime.ensemble.gripper import GripperMapper
+    from runtime.gripper import GripperMapper
 
     client = remote_client
     if client is None:
@@ -446,16 +447,15 @@ def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[s
     driver = connect_driver(cfg, sim, stack, log)
 
     gripper_errors: list[Exception] = []
-    send_gripper = driver.set_gripper
+    device: Gripper | None = driver.gripper  # the arm controller's own gripper, None when it has none
     if cfg.can_gripper is not None:  # driver.gripper: can (the schema ties the two): the gripper is its own CAN device
         from drivers.can_gripper.driver import CanGripper
 
-        can_gripper = CanGripper.from_config(cfg.can_gripper, sim.can_gripper_overrides if sim else None)
-        can_gripper.connect()
-        stack.callback(can_gripper.close)
-        send_gripper = can_gripper.set_opening
+        device = CanGripper.from_config(cfg.can_gripper, sim.can_gripper_overrides if sim else None)
+        device.connect()
+        stack.callback(device.close)
         log(f"CAN gripper on {cfg.can_gripper.interface}:{cfg.can_gripper.channel} connected")
-    gripper = GripperCommander(send_gripper, gripper_errors.append)
+    gripper = gripper_channel(device, gripper_errors.append)
     stack.callback(gripper.close)
 
     start_estop_sources(cfg, zsession, latch, stack, log)

@@ -59,13 +59,13 @@ class JointState:
 
 @dataclass(frozen=True)
 class JointCommand:
-    """One control tick's command to the arm."""
+    """One control tick's command to the arm. The gripper is a channel of its own (runtime/gripper/: its requests
+    go through a thread to the `Gripper`, since some vendors' gripper calls block), so it is not part of it."""
 
     q: np.ndarray  # rad
     dq: np.ndarray  # rad/s
     ddq: np.ndarray  # rad/s^2
     t: float
-    gripper: float | None = None  # normalized opening target, 1 = open, 0 = closed; None = unchanged
 
 
 class SafetyAction(str, enum.Enum):

@@ -24,9 +24,8 @@ from runtime.config import load_robot_config
 from runtime.config.schema import CameraConfig, MujocoDriver
 from runtime.contracts import JointState
 from runtime.ensemble.factory import build_ensembler
-from runtime.ensemble.gripper import GripperMapper
 from runtime.estop import EStopLatch
-from runtime.gripper_commander import GripperCommander
+from runtime.gripper import GripperCommander, GripperMapper
 from runtime.kinematics import ArmKinematics
 from runtime.limits import RobotLimits
 from runtime.motion.frames import ActionFrame
@@ -154,7 +153,7 @@ def build_harness(robot: str = "franka_sim", instruction: str = "put the red blo
     ensembler = build_ensembler(cfg.policy.ensemble, cfg.rates.policy_period_s)
     worker = PolicyWorker(camera, client, ensembler, instruction, cfg.rates.policy_period_s, cfg.watchdog,
                           request_timeout=cfg.policy.request_timeout_s, safety_log=motion.events)
-    gripper = GripperCommander(driver.set_gripper, lambda e: None)
+    gripper = GripperCommander(driver.gripper, lambda e: None)
     closers.append(gripper.close)
 
     def task() -> tuple[bool, str]:

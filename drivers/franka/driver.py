@@ -32,7 +32,7 @@ import numpy as np
 
 import franky
 
-from drivers.base import ConnectionLost, DriverError, GripperState, RobotDriver
+from drivers.base import ConnectionLost, DriverError, RobotDriver
 from drivers.franka.errors import (
     FrankaError,
     RecoveryBudget,
@@ -40,7 +40,7 @@ from drivers.franka.errors import (
     errors_in_message,
     make_error,
 )
-from drivers.franka.gripper import FrankaHand
+from drivers.franka.gripper import FrankaHand, FrankaHandGripper
 from drivers.franka.streaming import make_stream
 from runtime.config import schema
 from runtime.contracts import JointCommand, JointState
@@ -64,7 +64,7 @@ class FrankaDriver(RobotDriver):
     dof = 7
 
     def __init__(self, cfg: schema.FrankyDriver, limits: ArmLimits, *, stream: str = "joint_velocity",
-                 command_period: float = 0.002, grasp_force_n: float = 20.0, gripper_speed_m_s: float = 0.1,
+                 command_period: float = 0.002, gripper_speed_m_s: float = 0.1,
                  stale_after_s: float | None = None, recovery_budget: RecoveryBudget | None = None) -> None:
         if limits.dof != 7:
             raise DriverError(f"FrankaDriver needs 7-joint limits, got {limits.name} with {limits.dof}")
@@ -73,7 +73,6 @@ class FrankaDriver(RobotDriver):
         self.cfg = cfg
         self.limits = limits
         self.command_period = float(command_period)
-        self.grasp_force_n = float(grasp_force_n)
         self.gripper_speed = float(gripper_speed_m_s)
         # state silence that counts as a lost link: a real FR3 streams at 1 kHz (0.1 s = 100 lost states); the
         # simulator (realtime: ignore) is a Python loop that can stall for a few hundred ms on a loaded host
@@ -89,12 +88,12 @@ class FrankaDriver(RobotDriver):
         self._stream = make_stream(stream, limits.dq_max, command_period)
         self.stream_mode = stream
         self.robot: franky.Robot | None = None
-        self.hand: FrankaHand | None = None
+        self.hand: FrankaHand | None = None  # opened by connect() when cfg.gripper is franka_hand
+        self._gripper = FrankaHandGripper(self._connected_hand) if cfg.gripper == "franka_hand" else None
         self._fault: FrankaError | None = None
         self._last_robot_ms: int | None = None
         self._last_read_t = 0.0
         self._silence_s = 0.0
-        self._gripper_target: float | None = None
         self.errors_seen: list[FrankaError] = []
 
     # --------------------------------------------------------------------------------------------- connect
@@ -215,8 +214,6 @@ class FrankaDriver(RobotDriver):
         if self._fault is not None:
             raise self._fault
         self._send(q, dq, retry=True)
-        if cmd.gripper is not None:
-            self._command_gripper(float(cmd.gripper))
 
     def _send(self, q: np.ndarray, dq: np.ndarray, retry: bool) -> None:
         # franky's exceptions are turned into ours *outside* the except blocks: a franky exception's traceback holds
@@ -326,26 +323,16 @@ class FrankaDriver(RobotDriver):
         return self._fault
 
     # ---------------------------------------------------------------------------------------------- gripper
-    def _command_gripper(self, opening: float) -> None:
-        if self.hand is None:
-            return
-        if self._gripper_target is not None and abs(opening - self._gripper_target) < 1e-3:
-            return
-        closing = opening < self.hand.state().opening - 0.05
-        self.set_gripper(opening, self.grasp_force_n if closing else None)
+    @property
+    def gripper(self) -> FrankaHandGripper | None:
+        """The Franka Hand (cfg.gripper: franka_hand), else None (none, or can: a device of its own)."""
+        return self._gripper
 
-    def set_gripper(self, opening: float, force: float | None = None) -> None:
+    def _connected_hand(self) -> FrankaHand:
         self._need()
         if self.hand is None:
             raise DriverError(f"no gripper on this driver (gripper: {self.cfg.gripper})")
-        self.hand.command(opening, force)
-        self._gripper_target = float(opening)
-
-    def gripper_state(self) -> GripperState:
-        self._need()
-        if self.hand is None:
-            raise DriverError(f"no gripper on this driver (gripper: {self.cfg.gripper})")
-        return self.hand.state()
+        return self.hand
 
     # -------------------------------------------------------------------------------------------- stop/close
     def stop(self, timeout_s: float = 2.0) -> None:

@@ -8,7 +8,10 @@ while the object is held; fingers that closed on nothing (width below `EMPTY_WID
 
 libfranka's gripper calls block until the fingers stop (up to seconds), so commands go out with franky's
 `*_async` variants and the state is read by a poll thread at `poll_hz`: neither the control tick nor
-`gripper_state()` ever waits for the gripper.
+`state()` ever waits for the gripper.
+
+`FrankaDriver.gripper` is a `FrankaHandGripper`: the driver's hand (opened by the driver's connect, closed by its
+close, as libfranka's gripper connection belongs with the robot's) as drivers/base.py's `Gripper`.
 """
 
 from __future__ import annotations
@@ -17,10 +20,11 @@ import logging
 import math
 import threading
 import time
+from typing import Callable
 
 import franky
 
-from drivers.base import DriverError, GripperState
+from drivers.base import DriverError, Gripper, GripperState
 
 log = logging.getLogger(__name__)
 
@@ -112,3 +116,23 @@ class FrankaHand:
         self._thread.join(timeout=1.0)
         self._future = None
         self._gripper = None
+
+
+class FrankaHandGripper(Gripper):
+    """The connected FrankaDriver's hand as a `Gripper`; `force` (N) makes a command a grasp (FrankaHand.command)."""
+
+    def __init__(self, hand: Callable[[], FrankaHand]) -> None:
+        """`hand`: the driver's hand (raises ConnectionLost when the driver is not connected)."""
+        self._hand = hand
+
+    def connect(self) -> None:
+        self._hand()
+
+    def set_opening(self, opening: float, force: float | None = None) -> None:
+        self._hand().command(opening, force)
+
+    def state(self) -> GripperState:
+        return self._hand().state()
+
+    def close(self) -> None:
+        pass

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.base import ConnectionLost, DriverError, GripperState, RobotDriver
+from drivers.base import ConnectionLost, DriverError, RobotDriver
 from drivers.realman import commands as cmds
 from drivers.realman import wire
 from drivers.realman.errors import (
@@ -49,7 +49,8 @@ from drivers.realman.errors import (
     describe_joint_errors,
     system_error_name,
 )
-from drivers.realman.link import Pending, RealmanLink
+from drivers.realman.gripper import RealmanGripper
+from drivers.realman.link import RealmanLink
 from drivers.realman.udp_push import PushReceiver
 from runtime.config import schema
 from runtime.contracts import JointCommand, JointState
@@ -59,7 +60,6 @@ from runtime.vendor_limits import RM75B, ArmLimits
 MAX_STEP_RAD = math.radians(10.0)
 MAX_PASSTHROUGH_SPEED_RAD_S = math.radians(180.0)
 PUSH_UNIT_S = 0.005  # set_realtime_push cycle unit
-GRIPPER_SPEED = 500  # Inspire speed setting 1..1000 used for moves and grasps
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,6 @@ class RealmanDriver(RobotDriver):
         self.cfg = cfg
         self.limits = limits
         self.reconnect_policy = reconnect_policy
-        self.regrip = regrip
         self.command_period = float(cfg.command_period_s)
         self.dof = 7
         self._q_min = np.asarray(limits.q_min, dtype=float)
@@ -105,9 +104,8 @@ class RealmanDriver(RobotDriver):
         self._push: PushReceiver | None = None
         self._last_q: np.ndarray | None = None  # the last frame sent (or the measured pose after (re)connect)
         self._must_read_state = True
-        self._gripper_target: float | None = None
-        self._gripper_pending: Pending | None = None
-        self._gripper_opening = float("nan")
+        #: the Inspire on the tool port, through this driver's link (drivers/realman/gripper.py)
+        self._gripper = RealmanGripper(lambda: self.link, regrip) if cfg.gripper == "controller" else None
         self._last_poll_q: tuple[np.ndarray, float] | None = None
         self._step_warning_on = False
         # counters, for tests, logs and the bench
@@ -225,7 +223,7 @@ class RealmanDriver(RobotDriver):
         s = self._push.latest()
         if s is not None and now - s.t <= self.push_stale_s:
             self._check_errors(s.report.errors, s.report.joint_errors)
-            state = JointState(q=s.q.copy(), dq=s.dq.copy(), t=s.t, gripper=self._gripper_opening)
+            state = JointState(q=s.q.copy(), dq=s.dq.copy(), t=s.t, gripper=self._gripper_opening())
         else:
             state = self._poll_state(now, s.t if s is not None else None)
         if self._must_read_state:  # after (re)connect, a stop or an error reset: re-anchor the step check here
@@ -249,7 +247,11 @@ class RealmanDriver(RobotDriver):
         prev = self._last_poll_q
         dq = (q - prev[0]) / (t - prev[1]) if prev is not None and t > prev[1] and t - prev[1] < 0.1 else np.zeros(7)
         self._last_poll_q = (q, t)
-        return JointState(q=q, dq=dq, t=t, gripper=self._gripper_opening)
+        return JointState(q=q, dq=dq, t=t, gripper=self._gripper_opening())
+
+    def _gripper_opening(self) -> float:
+        """JointState.gripper: the opening the gripper's last state query measured (NaN without one)."""
+        return self._gripper.opening if self._gripper is not None else float("nan")
 
     def _check_errors(self, errors: list[int], joint_errors: list[int]) -> None:
         if errors:
@@ -308,7 +310,6 @@ class RealmanDriver(RobotDriver):
         if self._must_read_state:
             raise DriverError("Realman driver: call read_state() after connect/reconnect before streaming commands "
                               "(motion never resumes by itself)")
-        self._check_gripper_pending()
         q = self.check_command(cmd.q)
         frame = cmds.movej_canfd(self._to_wire(q), follow=self.cfg.follow)
         link.send(frame)
@@ -316,8 +317,6 @@ class RealmanDriver(RobotDriver):
         self.frames_sent += 1
         if self.record_send_times:
             self.send_times.append(time.perf_counter())
-        if cmd.gripper is not None and self.cfg.gripper == "controller":
-            self._stream_gripper(float(cmd.gripper))
 
     def stop(self, slow: bool = False) -> None:
         """Controller-side stop: `set_arm_stop` (fastest; the trajectory is not recoverable) or `set_arm_slow_stop`."""
@@ -358,55 +357,10 @@ class RealmanDriver(RobotDriver):
         self._must_read_state = True
 
     # ------------------------------------------------------------------------------------------------ gripper
-    def _gripper_cmd(self, opening: float, force: float | None) -> dict:
-        if force is None:
-            return cmds.set_gripper_position(cmds.opening_to_gripper(opening))
-        if opening >= 0.5:
-            return cmds.set_gripper_release(GRIPPER_SPEED)
-        builder = cmds.set_gripper_pick_on if self.regrip else cmds.set_gripper_pick
-        return builder(GRIPPER_SPEED, cmds.force_to_gripper(force))
-
-    def _need_gripper(self) -> None:
-        if self.cfg.gripper != "controller":
-            raise DriverError(f"driver.gripper is {self.cfg.gripper!r}: the controller does not own the gripper")
-
-    def set_gripper(self, opening: float, force: float | None = None) -> None:
-        self._need_gripper()
-        msg = self._gripper_cmd(opening, force)
-        self.link.request(msg)
-        self._gripper_target = float(opening)
-
-    def _stream_gripper(self, opening: float) -> None:
-        """From `command()`: send a changed gripper target without blocking the control tick."""
-        if self._gripper_target is not None and abs(opening - self._gripper_target) < 1e-3:
-            return
-        if self._gripper_pending is not None:
-            return  # one gripper command in flight at a time; the next tick retries
-        self._gripper_pending = self.link.submit(self._gripper_cmd(opening, None))
-        self._gripper_target = opening
-
-    def _check_gripper_pending(self) -> None:
-        """Raise the failure of a streamed gripper command (rejected or unanswered) from the next `command()`,
-        before its arm frame is sent: the arm then holds (high-follow) and the runtime hears why."""
-        p = self._gripper_pending
-        if p is None:
-            return
-        if p.done() or time.monotonic() - p.t_sent > self.cfg.reply_timeout_s:
-            self._gripper_pending = None
-            try:
-                self.link.wait(p, self.cfg.reply_timeout_s)  # returns or raises at once: done or past its timeout
-            except DriverError:
-                self._gripper_target = None
-                raise
-
-    def gripper_state(self) -> GripperState:
-        self._need_gripper()
-        rep = cmds.parse_gripper_state(self.link.request(cmds.get_gripper_state()))
-        if rep.error:
-            raise DriverError(f"gripper reports error bits 0x{rep.error:02X} (bit0 stall, bit1 over-temperature, "
-                              f"bit2 over-current, bit3 driver, bit4 communication)")
-        self._gripper_opening = cmds.gripper_to_opening(rep.position)
-        return GripperState(opening=self._gripper_opening, grasped=rep.grasped, t=time.monotonic(), moving=rep.moving)
+    @property
+    def gripper(self) -> RealmanGripper | None:
+        """The tool-port gripper (driver.gripper: controller), else None (none, or can: a device of its own)."""
+        return self._gripper
 
     # ------------------------------------------------------------------------------------------------ diagnostics
     def push_receiver(self) -> PushReceiver | None:

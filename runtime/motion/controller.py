@@ -142,7 +142,6 @@ class MotionController:
         self._tick_index = 0
         self._ready = False
         self._streaks: set[str] = set()
-        self.gripper: float | None = None
 
     # ------------------------------------------------------------------------------------------------ events
     def _event(self, kind: str, detail: str, action: SafetyAction, layer: str, t: float | None = None) -> None:
@@ -230,13 +229,6 @@ class MotionController:
         self._anchor(q, self._t_last)
         self.status.mode = Mode.HOLDING
         self.status.reason = "e-stop reset"
-
-    def set_gripper(self, opening: float | None) -> None:
-        """Gripper target carried on the following commands (normalized, 1 open, 0 closed)."""
-        if opening is not None and not (math.isfinite(opening) and 0.0 <= opening <= 1.0):
-            self._event("gripper_rejected", f"gripper opening {opening!r} is not in [0, 1]", SafetyAction.REJECT, "policy_output")
-            return
-        self.gripper = opening
 
     # ------------------------------------------------------------------------------------------------ policy step
     def apply_action(self, delta6: np.ndarray, t: float) -> None:
@@ -379,7 +371,7 @@ class MotionController:
                     st.mode = Mode.HOLDING
 
         sm = self.smoother
-        cmd = JointCommand(sm.q, sm.dq, sm.ddq, t, self.gripper)
+        cmd = JointCommand(sm.q, sm.dq, sm.ddq, t)
         why = self.guard.check(cmd)
         if why is not None:
             cmd = self._guard_fallback(why, t)
@@ -400,12 +392,12 @@ class MotionController:
             self.status.mode = Mode.BRAKING
             self.status.reason = why
         sm = self.smoother
-        cmd = JointCommand(sm.q, sm.dq, sm.ddq, t, self.gripper)
+        cmd = JointCommand(sm.q, sm.dq, sm.ddq, t)
         why2 = self.guard.check(cmd)
         if why2 is None:
             return cmd
         self._event("guard_hold", f"brake refused too ({why2}); holding the last good position", SafetyAction.ESTOP, "guard", t)
-        hold = JointCommand(q.copy(), np.zeros_like(q), np.zeros_like(q), t, self.gripper)
+        hold = JointCommand(q.copy(), np.zeros_like(q), np.zeros_like(q), t)
         self.guard.accept(hold)
         self.smoother.reset(q)
         self.status.mode = Mode.STOPPED

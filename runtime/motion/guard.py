@@ -9,8 +9,7 @@ accepted command ``(q', dq', ddq')`` it requires, per joint i, with ``tol`` a sm
 * ``|dq_i| <= v_i``, ``|ddq_i| <= a_i``;
 * ``|q_i - q'_i| <= v_i dt``          (the step the velocity limit allows),
 * ``|dq_i - dq'_i| <= a_i dt``        (the velocity change the acceleration limit allows),
-* ``|ddq_i - ddq'_i| <= j_i dt``      (the acceleration change the jerk limit allows);
-* a gripper target, if any, finite and in [0, 1].
+* ``|ddq_i - ddq'_i| <= j_i dt``      (the acceleration change the jerk limit allows).
 
 ``check`` returns ``None`` or a sentence naming the field, the joint and the values. What to do about a violation is
 the controller's job (brake from the last good command; if the brake fails the check too, hold the last good
@@ -105,7 +104,7 @@ class FinalGuard:
         if isinstance(arrays, str):
             why: str | None = arrays
         else:
-            why = None if self._fine(*arrays, cmd.gripper) else self._explain(*arrays, cmd.gripper)
+            why = None if self._fine(*arrays) else self._explain(*arrays)
         if why is None:
             q, dq, ddq = arrays
             self._prev = (q.copy(), dq.copy(), ddq.copy())
@@ -133,7 +132,7 @@ class FinalGuard:
             out.append(v.astype(float))
         return out[0], out[1], out[2]
 
-    def _fine(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, g) -> bool:
+    def _fine(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> bool:
         """All rules at once: ``X <= L`` (module docstring), X written in place."""
         r, sub, absolute = self._rows, np.subtract, np.abs
         absolute(dq, out=r[3])
@@ -149,11 +148,9 @@ class FinalGuard:
             sub(ddq, pddq, out=r[2])
             absolute(self._steps, out=self._steps)
             ok = np.count_nonzero(np.less_equal(self._X, self._L, out=self._ok)) == self._ok.size
-        if ok and g is not None:
-            ok = isinstance(g, (int, float)) and math.isfinite(g) and 0.0 <= g <= 1.0
         return ok
 
-    def _explain(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, g) -> str | None:
+    def _explain(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> str | None:
         """The first rule the command breaks, in words."""
         for name, v in (("q", q), ("dq", dq), ("ddq", ddq)):
             if not (np.isfinite(v)).all():
@@ -186,6 +183,4 @@ class FinalGuard:
                         f"command.{name}[{i}] changed by {d[i]:.6f} {unit} in one tick of {self.dt * 1e3:.2f} ms; "
                         f"the limits allow {step[i]:.6f}"
                     )
-        if g is not None and not (isinstance(g, (int, float)) and math.isfinite(g) and 0.0 <= g <= 1.0):
-            return f"command.gripper = {g!r} must be a finite opening in [0, 1]"
         return None

@@ -12,8 +12,9 @@ and schedule included), MotionController with every safety layer, GripperMapper,
                 after the request (runtime/sim_time/latency.py), by default the policy's measured latency
     scripted    the expert plans from WorldStateHistory (the sim's privileged state at the frame's t_obs), read
                 from the SimWorld directly instead of over zenoh
-    gripper     sent in the control thread (InlineGripper): MuJoCo's set_gripper does not block, and a second
-                thread would make the moment it lands depend on the OS scheduler
+    gripper     sent to the arm's gripper (driver.gripper) in the control thread (InlineGripper) instead of
+                GripperCommander's thread: MuJoCo's gripper does not block, and a second thread would make the
+                moment it lands depend on the OS scheduler
 
 The control rate is the profile's (realman_sim 100 Hz, franka_sim 250 Hz); real-time scheduling settings are left
 alone (nothing is late in simulated time). Deterministic for a seed and a given latency: `SimTimeResult.digest`
@@ -28,6 +29,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from drivers.base import Gripper
 from drivers.mujoco_inprocess import MujocoInProcessDriver
 from runtime.config import load_robot_config
 from runtime.config.schema import CameraConfig, EnsembleConfig, MujocoDriver
@@ -73,14 +75,14 @@ class ClockedDriver(MujocoInProcessDriver):
 
 
 class InlineGripper:
-    """GripperCommander's interface, sending in the caller's thread (see the module docstring)."""
+    """GripperCommander's interface over a `Gripper`, sending in the caller's thread (see the module docstring)."""
 
-    def __init__(self, send: Callable[[float, float | None], None]) -> None:
-        self._send = send
+    def __init__(self, gripper: Gripper) -> None:
+        self._gripper = gripper
         self.sent = 0
 
     def request(self, opening: float, force: float | None = None) -> None:
-        self._send(float(opening), force)
+        self._gripper.set_opening(float(opening), force)
         self.sent += 1
 
     def close(self) -> None:
@@ -115,7 +117,7 @@ class SimTimeResult:
     sim_s: float
     wall_s: float
     ticks: int
-    digest: str  # sha256 of every joint command (q, dq, ddq, gripper) in order
+    digest: str  # sha256 of every joint command (q, dq, ddq) in order
     summary: str = ""
     extras: dict = field(default_factory=dict)
     progress: dict = field(default_factory=dict)  # how far the attempt got (runtime/sim_time/task_progress.py)
@@ -126,11 +128,14 @@ class SimTimeResult:
 
 
 def command_digest(commands) -> str:
+    """sha256 over each command's q, dq, ddq (float64 bytes), then b"None": the place of the gripper target that
+    commands carried until the gripper became a channel of its own (always None), kept so that a digest stays
+    comparable with the ones recorded before (runs/eval/*/eval.json)."""
     h = hashlib.sha256()
     for c in commands:
         for a in (c.q, c.dq, c.ddq):
             h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-        h.update(repr(c.gripper).encode())
+        h.update(b"None")
     return h.hexdigest()
 
 
@@ -175,7 +180,7 @@ class SimTimeRun:
         from runtime.app import SessionParts, make_motion_controller, make_policy_client
         from policy.transport.client import InProcessPolicyClient
         from runtime.ensemble.factory import build_ensembler
-        from runtime.ensemble.gripper import GripperMapper
+        from runtime.gripper import GripperMapper
         from runtime.estop import EStopLatch
         from runtime.kinematics import ArmKinematics
         from runtime.motion.frames import ActionFrame
@@ -252,7 +257,7 @@ class SimTimeRun:
             return st.success, st.detail
 
         self.parts = SessionParts(cfg=cfg, driver=driver, camera=camera, motion=motion, ensembler=ensembler,
-                                  gripper_mapper=GripperMapper(cfg.gripper), gripper=InlineGripper(driver.set_gripper),
+                                  gripper_mapper=GripperMapper(cfg.gripper), gripper=InlineGripper(driver.gripper),
                                   worker=worker, estop_latch=EStopLatch(), t_base_cam=self.t_base_cam,
                                   recorder=opts.recorder, task_checker=task)
         self.session = ControlSession(self.parts, duration_s=opts.duration_s,

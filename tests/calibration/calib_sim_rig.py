@@ -34,11 +34,9 @@ class NoisyEncoders(RobotDriver):
     def command(self, cmd):
         self.inner.command(cmd)
 
-    def set_gripper(self, opening, force=None):
-        self.inner.set_gripper(opening, force)
-
-    def gripper_state(self):
-        return self.inner.gripper_state()
+    @property
+    def gripper(self):
+        return self.inner.gripper
 
     def stop(self):
         self.inner.stop()

@@ -282,7 +282,7 @@ def _session_with_wizard(rig, procedure, lose_after=None):
     from calibration.session_agent import SessionMotion
     from runtime.app import SessionParts, make_motion_controller
     from runtime.estop import EStopLatch
-    from runtime.gripper_commander import GripperCommander
+    from runtime.gripper import gripper_channel
     from runtime.session import ControlSession
 
     cfg, world, driver, cam, kin, _ = rig
@@ -291,7 +291,7 @@ def _session_with_wizard(rig, procedure, lose_after=None):
     wiz = CalibrationWizard(cfg, None, cam, kin, None, WizardOptions(settle_s=0.1), say=lambda s: None, motion=agent)
     agent.procedure = lambda motion: procedure(wiz, motion)
     parts = SessionParts(cfg=cfg, driver=wall, camera=cam, motion=make_motion_controller(calibration_config(cfg), kin, None),
-                         ensembler=None, gripper_mapper=None, gripper=GripperCommander(lambda *a: None, lambda e: None),
+                         ensembler=None, gripper_mapper=None, gripper=gripper_channel(wall.gripper, lambda e: None),
                          worker=None, estop_latch=EStopLatch(), t_base_cam=None, agent=agent)
     return ControlSession(parts), agent, wall
 

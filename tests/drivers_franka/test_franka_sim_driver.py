@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from drivers.base import DriverError
+from drivers.base import ConnectionLost, DriverError, Gripper
 from drivers.cameras.network import NetworkCamera
 from drivers.franka.driver import FrankaDriver
 from drivers.franka.errors import (
@@ -175,28 +175,39 @@ def test_bad_commands_are_rejected_before_reaching_the_robot(driver):
         driver.command(_cmd(q[:6]))
     assert not driver.robot.is_in_control, "no rejected command started a motion"
     with pytest.raises(DriverError, match="opening"):
-        driver.set_gripper(1.5)
+        driver.gripper.set_opening(1.5)
     with pytest.raises(DriverError, match="force"):
-        driver.set_gripper(0.0, force=500.0)
+        driver.gripper.set_opening(0.0, force=500.0)
 
 
 def test_gripper_move_grasp_and_state(driver):
-    driver.set_gripper(0.5)
+    """The Franka Hand as the shared Gripper interface: connect() checks the driver, close() leaves the hand to it."""
+    gripper = driver.gripper
+    assert isinstance(gripper, Gripper) and driver.gripper is gripper
+    gripper.connect()
+    gripper.set_opening(0.5)
     assert driver.hand.wait(15.0) is True
     time.sleep(0.2)  # one state poll
-    st = driver.gripper_state()
+    st = gripper.state()
     assert abs(st.opening - 0.5) < 0.03 and not st.grasped and not st.moving
-    driver.set_gripper(0.0, force=20.0)  # grasp with nothing between the fingers
+    gripper.set_opening(0.0, force=20.0)  # grasp with nothing between the fingers
     driver.hand.wait(15.0)
     time.sleep(0.2)
-    st = driver.gripper_state()
+    st = gripper.state()
     assert st.opening < 0.05 and not st.grasped, "fingers closed on nothing is not a grasp"
-    q = driver.read_state().q
-    driver.command(JointCommand(q, np.zeros(7), np.zeros(7), time.monotonic(), gripper=1.0))  # opens: a move
+    gripper.close()
+    gripper.set_opening(1.0)  # opens: a move
     assert driver.hand.wait(15.0) is True
     time.sleep(0.2)
-    assert driver.gripper_state().opening > 0.95
+    assert gripper.state().opening > 0.95
     assert driver.read_state().gripper > 0.95
+
+
+def test_gripper_needs_the_connected_driver_and_the_hand(sim):
+    d = _driver(sim)
+    with pytest.raises(ConnectionLost, match="not connected"):
+        d.gripper.connect()
+    assert _driver(sim, gripper="none").gripper is None and _driver(sim, gripper="can").gripper is None
 
 
 @pytest.mark.parametrize("error, cls", [

@@ -142,9 +142,9 @@ def test_reply_that_never_comes_times_out_naming_the_command(driver):
     _fault(driver, no_reply="get_gripper_state")
     t0 = time.monotonic()
     with pytest.raises(ReplyTimeout, match="get_gripper_state") as e:
-        driver.gripper_state()
+        driver.gripper.state()
     assert e.value.command == "get_gripper_state" and time.monotonic() - t0 >= driver.cfg.reply_timeout_s * 0.9
-    assert driver.gripper_state().opening > 0.9  # the next query is answered again
+    assert driver.gripper.state().opening > 0.9  # the next query is answered again
     driver.read_state()
 
 

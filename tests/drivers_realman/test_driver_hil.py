@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from drivers.base import DriverError
+from drivers.base import DriverError, Gripper
 from drivers.realman import commands as cmds
 from drivers.realman.errors import RealmanError, UnsafeCommand
 from runtime.contracts import JointCommand
@@ -137,24 +137,30 @@ def test_planned_move_and_stops(driver):
 
 
 def test_gripper_close_open_and_pick(driver):
-    assert driver.gripper_state().opening > 0.95
-    driver.set_gripper(0.0)
+    """The tool-port gripper as the shared Gripper interface: connect() checks the arm's link, close() leaves it."""
+    gripper = driver.gripper
+    assert isinstance(gripper, Gripper) and driver.gripper is gripper
+    gripper.connect()
+    assert gripper.state().opening > 0.95
+    gripper.set_opening(0.0)
     g = _wait_gripper(driver, lambda s: not s.moving and s.opening < 0.05)
     assert not g.grasped  # nothing between the fingers
-    driver.set_gripper(1.0)
+    gripper.set_opening(1.0)
     g = _wait_gripper(driver, lambda s: not s.moving and s.opening > 0.95)
-    driver.set_gripper(0.0, force=20.0)  # pick: close with force
+    gripper.set_opening(0.0, force=20.0)  # pick: close with force
     _wait_gripper(driver, lambda s: not s.moving and s.opening < 0.05)
-    driver.set_gripper(1.0, force=20.0)  # release
+    gripper.set_opening(1.0, force=20.0)  # release
     g = _wait_gripper(driver, lambda s: not s.moving and s.opening > 0.95)
     assert g.opening > 0.95
     assert driver.read_state().gripper == pytest.approx(g.opening)
+    gripper.close()
+    assert driver.read_state().q.shape == (7,) and gripper.state().opening > 0.95  # the link is still the driver's
 
 
 def _wait_gripper(driver, cond, timeout=5.0):
     t_end = time.monotonic() + timeout
     while True:
-        s = driver.gripper_state()
+        s = driver.gripper.state()
         if cond(s) or time.monotonic() > t_end:
             assert cond(s), f"gripper did not get there: {s}"
             return s
@@ -173,16 +179,3 @@ def test_state_falls_back_to_polling_when_the_push_stops(driver):
     polls = driver.polls
     driver.read_state()
     assert driver.polls == polls  # back on the push
-
-
-def test_gripper_target_streamed_with_joint_commands(driver):
-    q = driver.read_state().q
-    for _ in range(60):
-        driver.command(JointCommand(q=q, dq=np.zeros(7), ddq=np.zeros(7), t=time.monotonic(), gripper=0.0))
-        time.sleep(0.01)
-    g = _wait_gripper(driver, lambda s: not s.moving and s.opening < 0.05)
-    for _ in range(60):
-        driver.command(JointCommand(q=q, dq=np.zeros(7), ddq=np.zeros(7), t=time.monotonic(), gripper=1.0))
-        time.sleep(0.01)
-    g = _wait_gripper(driver, lambda s: not s.moving and s.opening > 0.95)
-    assert g.opening > 0.95

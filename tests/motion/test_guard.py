@@ -24,10 +24,10 @@ def guard():
     return g
 
 
-def cmd(q, dq=None, ddq=None, gripper=None):
+def cmd(q, dq=None, ddq=None):
     z = np.zeros(7)
     return JointCommand(np.asarray(q, float), z if dq is None else np.asarray(dq, float),
-                        z if ddq is None else np.asarray(ddq, float), 0.0, gripper)
+                        z if ddq is None else np.asarray(ddq, float), 0.0)
 
 
 def test_accepts_a_consistent_stream(guard):
@@ -82,11 +82,6 @@ def test_steps_between_commands(guard):
 def test_a_rejected_command_does_not_become_the_reference(guard):
     guard.check(cmd(np.full(7, 0.5)))
     assert np.array_equal(guard.last_good[0], np.zeros(7))
-
-
-@pytest.mark.parametrize("g", [np.nan, -0.1, 1.5])
-def test_gripper(guard, g):
-    assert "gripper" in guard.check(cmd(np.zeros(7), gripper=g))
 
 
 def test_guard_is_independent_of_the_other_layers():

@@ -110,7 +110,7 @@ def test_guard_table_accepts_exactly_what_its_rules_accept():
                 arr[i] = [edge, np.nextafter(edge, np.inf), np.nextafter(edge, -np.inf)][rng.integers(0, 3)]
             elif pick < 0.25:
                 arr[i] = specials[rng.integers(0, 3)]
-        cmd = JointCommand(arrays[0], arrays[1], arrays[2], 0.0, None)
+        cmd = JointCommand(arrays[0], arrays[1], arrays[2], 0.0)
         expected = guard_rules_accept(g, cmd, prev)
         assert (g.check(cmd) is None) == expected
         accepted += expected

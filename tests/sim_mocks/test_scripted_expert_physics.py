@@ -10,7 +10,8 @@ import pytest
 from sim_mocks.scripted_expert import Phase, ScriptedPolicy
 from runtime.config.schema import GripperMapping
 from runtime.contracts import ActionChunk
-from runtime.ensemble import AdaptiveEnsembler, GripperMapper
+from runtime.ensemble import AdaptiveEnsembler
+from runtime.gripper import GripperMapper
 from runtime.kinematics import ArmKinematics
 from runtime.motion.frames import matrix_to_rotvec, project_to_so3
 from sim_mocks.sim_state import SimState

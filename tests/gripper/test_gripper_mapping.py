@@ -1,7 +1,7 @@
 from __future__ import annotations
 
 from runtime.config.schema import GripperMapping
-from runtime.ensemble import GripperMapper
+from runtime.gripper import GripperMapper
 
 
 def states(mapper: GripperMapper, values):
