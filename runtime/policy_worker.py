@@ -10,18 +10,22 @@ The control loop reads `status(now)`:
 
     OK       a chunk arrived within watchdog.action_stale_s
     WAITING  no chunk yet since start (the arm has not moved; nothing to hold or brake from)
-    HOLD     no chunk for action_stale_s: the Cartesian target holds            -> SafetyEvent action_stale (HOLD)
-    BRAKE    no chunk for brake_after_s: brake to a stop along a jerk-limited profile
-                                                                                -> SafetyEvent action_timeout (BRAKE)
+    HOLD     no chunk for action_stale_s                                        -> verdict action_stale
+    BRAKE    no chunk for brake_after_s                                         -> verdict action_timeout
 and back to OK when chunks return (a `recovered` transition, logged with how long the outage lasted). The reason
 names the cause: the client's last error (timeout, server unavailable, garbage reply) or a frozen camera.
+
+The worker only finds: the status carries the verdict (`PolicyStatus.verdict`), logged on the transition into its
+state; what is done about it is the reaction table's (runtime/motion/reactions.py: action_stale holds the Cartesian
+target, action_timeout brakes along a jerk-limited profile), carried out by the session's policy step.
 
 Any exception from the client or the ensembler (PolicyTimeout, PolicyReplyError, InvalidChunk, or a bug) counts as
 a failure and becomes the status reason; the thread keeps running, so a failure never silently stops the policy.
 
 Camera frozen: the newest frame has the same seq as the last one used, or is older than watchdog.camera_stale_s.
 No request is sent for it (a chunk from an old image adds nothing); the status reason says "camera frozen" with
-the seq and the age, and a SafetyEvent camera_stale (HOLD) is logged once per episode of freezing.
+the seq and the age, and a camera_stale verdict is logged once per episode of freezing (the chunks then age into
+action_stale).
 """
 
 from __future__ import annotations
@@ -38,8 +42,9 @@ from typing import Protocol
 from policy.transport.client import PolicyClient
 from runtime.clock import MONOTONIC, Clock
 from runtime.config.schema import Watchdog
-from runtime.contracts import CameraFrame, Observation, SafetyAction, SafetyEvent, SafetyLog
+from runtime.contracts import CameraFrame, Observation, SafetyLog
 from runtime.ensemble.base import Ensembler
+from runtime.motion.reactions import Verdict
 
 
 class PolicyState(str, enum.Enum):
@@ -47,6 +52,10 @@ class PolicyState(str, enum.Enum):
     OK = "ok"
     HOLD = "hold"
     BRAKE = "brake"
+
+
+#: the verdict of each state whose chunks are too old (its reaction: runtime/motion/reactions.py)
+STALE_KINDS = {PolicyState.HOLD: "action_stale", PolicyState.BRAKE: "action_timeout"}
 
 
 class FrameSource(Protocol):
@@ -66,6 +75,7 @@ class PolicyStatus:
     consecutive_failures: int
     last_error: str
     camera_frozen: bool
+    verdict: Verdict | None = None  # HOLD: action_stale, BRAKE: action_timeout (with the reason); else None
 
 
 @dataclass(frozen=True)
@@ -209,7 +219,7 @@ class PolicyWorker:
                 self._camera_reason = ""
                 return True
             if not self._camera_frozen and frame is not None:
-                self.safety_log.add(SafetyEvent("camera_stale", reason, now, SafetyAction.HOLD, "watchdog"))
+                self.safety_log.add(Verdict("camera_stale", reason).event(now))
             self._camera_frozen = frame is not None
             self._camera_reason = reason
         return False
@@ -233,7 +243,9 @@ class PolicyWorker:
                 reason = f"no fresh chunk for {age:.2f} s (> action_stale_s {self.watchdog.action_stale_s}): {cause}"
             else:
                 state, reason = PolicyState.OK, ""
-            self._transition(state, reason, now)
+            kind = STALE_KINDS.get(state)
+            verdict = None if kind is None else Verdict(kind, reason)
+            self._transition(state, verdict, reason, now)
             times = list(self._chunk_times)
             hz = (len(times) - 1) / (times[-1] - times[0]) if len(times) >= 2 and times[-1] > times[0] else 0.0
             return PolicyStatus(
@@ -241,20 +253,18 @@ class PolicyWorker:
                 infer_ms_median=statistics.median(self._rtt_ms) if self._rtt_ms else float("nan"),
                 server_infer_ms_median=statistics.median(self._server_ms) if self._server_ms else float("nan"),
                 chunks=self.chunks, failures=self.failures, consecutive_failures=self.consecutive_failures,
-                last_error=self.last_error, camera_frozen=self._camera_frozen)
+                last_error=self.last_error, camera_frozen=self._camera_frozen, verdict=verdict)
 
-    def _transition(self, state: PolicyState, reason: str, now: float) -> None:
+    def _transition(self, state: PolicyState, verdict: Verdict | None, reason: str, now: float) -> None:
+        """Record a change of state; the one into HOLD or BRAKE logs its verdict."""
         old = self._state
         if state == old or self._stop.is_set():  # a stopped worker has no outage to report (the session is over)
             return
         self._state = state
-        if state == PolicyState.HOLD:
-            self._outage_start = now
-            self.safety_log.add(SafetyEvent("action_stale", reason, now, SafetyAction.HOLD, "watchdog"))
-        elif state == PolicyState.BRAKE:
-            if old != PolicyState.HOLD:
+        if verdict is not None:
+            if state is PolicyState.HOLD or old is not PolicyState.HOLD:  # HOLD -> BRAKE: the same outage
                 self._outage_start = now
-            self.safety_log.add(SafetyEvent("action_timeout", reason, now, SafetyAction.BRAKE, "watchdog"))
+            self.safety_log.add(verdict.event(now))
         elif state == PolicyState.OK and old in (PolicyState.HOLD, PolicyState.BRAKE):
             reason = f"chunks are back after {now - self._outage_start:.2f} s ({old.value})"
         self.transitions.append(Transition(now, old, state, reason))

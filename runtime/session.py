@@ -7,8 +7,14 @@
         MotionController.tick(state, t) -> JointCommand -> driver.command()
     policy step (cfg.rates.policy_period_s, 5 Hz):
         the newest chunk's age decides: fresh -> ensembler.action_at(t) -> apply_action(delta), gripper mapping;
-        older than watchdog.action_stale_s -> hold the target; older than watchdog.brake_after_s -> brake.
-        The camera's staleness is judged the same way (a frozen camera makes chunks from old frames).
+        older than watchdog.action_stale_s -> the worker's verdict action_stale; older than watchdog.brake_after_s
+        -> action_timeout. The camera's staleness is judged the same way (a frozen camera makes chunks from old
+        frames).
+
+What is done about a problem is the reaction table's (runtime/motion/reactions.py): the session logs what it finds
+itself (the driver's faults, which end the loop; a non-finite ensembled action, dropped) as verdicts, and carries out
+the verdicts found outside the controller - the action watchdog's (hold, then brake) and the loop's overruns (brake) -
+with ``carry_out``.
 
 A motion source other than the policy (SessionParts.agent, e.g. the calibration wizard, calibration/session_agent.py)
 takes the policy step's place: agent.start() before the loop, agent.step(now, state, motion) every tick before the
@@ -30,9 +36,10 @@ import numpy as np
 from drivers.base import ConnectionLost, DriverError
 from runtime.cli.exit_codes import ExitCode
 from runtime.clock import MONOTONIC, Clock
-from runtime.contracts import JointState, SafetyAction, SafetyEvent
+from runtime.contracts import JointState, SafetyAction
 from runtime.estop import EStopLatch
 from runtime.motion.controller import Mode
+from runtime.motion.reactions import Verdict, carry_out, stronger
 from runtime.motion.realtime_setup import RealtimeSettings, enter_realtime, leave_realtime
 from runtime.motion.rt_loop import RealTimeLoop
 from runtime.policy_worker import PolicyState, PolicyStatus
@@ -88,7 +95,7 @@ class ControlSession:
         self._fatal: Exception | None = None
         self._next_policy_t = 0.0
         self._t0 = 0.0
-        self._stale_mode = ""  # "", "hold", "brake": what the action watchdog did last
+        self._stale_reaction: SafetyAction | None = None  # what the action watchdog's verdicts did in this outage
         self._estop_seen = ""  # the first e-stop of the run ("source: reason"), "" when none latched
         self._success_since: float | None = None
         self._task_success: bool | None = None
@@ -110,8 +117,9 @@ class ControlSession:
         if self.p.agent is not None:
             self.p.agent.abort(reason)  # never blocks: a signal handler may be calling
 
-    def _event(self, kind: str, detail: str, action: SafetyAction, layer: str = "watchdog") -> None:
-        self.p.motion.events.add(SafetyEvent(kind, detail, self._now(), action, layer))
+    def _log(self, v: Verdict) -> None:
+        """A verdict the session found, in the motion log at the current time (its reaction and layer: the table)."""
+        self.p.motion.events.add(v.event(self._now()))
 
     def _tick(self, k: int, t_k: float) -> bool:
         now = self._now()
@@ -129,7 +137,7 @@ class ControlSession:
             state = self.p.driver.read_state()
         except (ConnectionLost, DriverError) as e:
             self._fatal = e
-            self._event("driver_lost", str(e), SafetyAction.ESTOP, "driver")
+            self._log(Verdict("driver_lost", str(e)))
             return False
         if self.p.recorder is not None:
             self.p.recorder.state(state)
@@ -147,7 +155,7 @@ class ControlSession:
             self.p.driver.command(cmd)
         except (ConnectionLost, DriverError) as e:
             self._fatal = e
-            self._event("driver_command_failed", str(e), SafetyAction.ESTOP, "driver")
+            self._log(Verdict("driver_command_failed", str(e)))
             return False
         if self.p.recorder is not None:
             self.p.recorder.command(cmd)
@@ -205,30 +213,27 @@ class ControlSession:
         return fresh and now - self._last_step_t >= 0.5 * self.period
 
     def _policy_step(self, now: float, state: JointState) -> bool:
-        """One policy step; True when an action was applied. The worker's status (runtime/policy_worker.py) says whether chunks are fresh; it logs
-        the watchdog's SafetyEvents itself (action_stale, action_timeout, camera_stale) into the motion log."""
+        """One policy step; True when an action was applied. The worker's status (runtime/policy_worker.py) says
+        whether chunks are fresh; it logs its verdicts itself (action_stale, action_timeout, camera_stale) into the
+        motion log. A stale verdict is carried out once, and again only when it escalates (hold, then brake)."""
         motion = self.p.motion
         st = self.p.worker.status(now)
         self._worker_status = st
-        if st.state == PolicyState.BRAKE:
-            if self._stale_mode != "brake":
-                self._stale_mode = "brake"
-                motion.brake(st.reason, t=now)
-            return False
-        if st.state == PolicyState.HOLD:
-            if self._stale_mode == "":
-                self._stale_mode = "hold"
-                motion.hold(st.reason, t=now)
+        stale = st.verdict
+        if stale is not None:
+            if stronger(stale.reaction, self._stale_reaction):
+                self._stale_reaction = stale.reaction
+                carry_out(motion, stale.kind, stale.detail, now)
             return False
         if st.state == PolicyState.WAITING:
             return False
-        self._stale_mode = ""
+        self._stale_reaction = None
         self._latest_chunk = self.p.ensembler.window.newest()
         action = self.p.ensembler.action_at(now)
         if action is None:
             return False
         if not np.all(np.isfinite(action)):
-            self._event("non_finite_action", f"ensembled action {action.tolist()}", SafetyAction.REJECT, "policy_output")
+            self._log(Verdict("non_finite_action", f"ensembled action {action.tolist()}"))  # REJECT: dropped
             return False
         motion.apply_action(np.asarray(action[:6], dtype=float), now)
         decision = self.p.gripper_mapper.step(float(action[6]))
@@ -278,7 +283,7 @@ class ControlSession:
             self.cfg.rates.control_hz,
             self._tick,
             max_consecutive_overruns=self.cfg.watchdog.max_consecutive_overruns,
-            on_overruns=lambda why: p.motion.brake(f"control loop overruns: {why}"),
+            on_overruns=lambda why: carry_out(p.motion, "loop_overrun", f"control loop overruns: {why}"),
             log=p.motion.events,
         )
         rt = enter_realtime(RealtimeSettings.from_config(self.cfg))
@@ -302,7 +307,7 @@ class ControlSession:
         try:
             p.driver.stop()
         except DriverError as e:
-            self._event("driver_stop_failed", str(e), SafetyAction.ESTOP, "driver")
+            self._log(Verdict("driver_stop_failed", str(e)))
         code, reason = final_exit_code(self._stop_code, self._stop_reason or "loop ended", self._estop_seen,
                                        p.task_checker is not None, bool(self._task_success))
         return SessionOutcome(code, reason, elapsed, self._task_success, self.figures, self._loop_summary())

@@ -1,15 +1,37 @@
 """The motion core: from "the policy wants the TCP to move by this delta" to "this joint command leaves the process".
 
-Two entry points with their own clocks (docs/architecture.md, "Data flow and timing"):
+Two entry points with their own clocks (docs/architecture.md, "Data flow and timing"), each a pipeline of stages:
 
-* ``apply_action(delta6, t)`` once per policy step (5 Hz): reject non-finite input, convert the delta's frame
-  (``frames``), cap it and compose it with the previous target, bound its lead over the measured pose and clamp it into
-  the workspace (``target``), then start interpolating toward it over ``cfg.rates.policy_period_s``.
-* ``tick(state, t) -> JointCommand`` once per control tick (100-1000 Hz): check the measured state (finite, fresh,
-  following the commands), interpolate the Cartesian goal, one QP IK step (``ik``, every ``ik_every`` ticks), the
-  safety filter QP (``safety_filter``), ruckig (``smoothing``), the braking check (``stop_check``: the new state
-  must have a brake that stays inside the joint range and the workspace, else the arm brakes from the previous
-  state), the final guard (``guard``).
+* ``apply_action(delta6, t)`` once per policy step (5 Hz): 1. the action check (6 finite numbers, and no action while
+  braking or stopped; else it is rejected), 2. frames (``frames``: the delta in the base frame), 3. target
+  (``target``: cap the delta, compose it with the previous target, bound its lead over the measured pose, clamp it
+  into the workspace), then interpolate toward it over ``cfg.rates.policy_period_s``.
+* ``tick(state, t) -> JointCommand`` once per control tick (100-1000 Hz):
+
+  1. state check (``_check_state``): the measured state is finite, fresh (``watchdog.driver_silence_s``) and follows
+     the command (``following_error_rad``); a good one becomes the measured state, a bad one is never used;
+  2. target (``_goal``): the Cartesian goal, interpolated for t;
+  3. IK (``_ik``, ``ik``, every ``ik_every`` ticks): one placo QP step toward the goal from the joint reference
+     ``q_ref``; its velocity ``v_des`` advances ``q_ref`` every tick;
+  4. servo (``JointSmoother.servo_velocity``): the velocity that pulls the command toward the reference;
+  5. safety filter (``_filter``, ``safety_filter``): the nearest velocity the hard constraints allow;
+  6. ruckig (``_ruckig``, ``smoothing``): one jerk-limited step toward it;
+  7. stop check (``_stop_check``, ``stop_check``): the new state must have a brake that stays inside the joint range
+     and the workspace;
+  8. guard (``_guard``, ``guard``): the final, independent check of the command.
+
+  While braking or stopped, stages 2-7 give way to the brake's next step (``_brake_step``).
+
+Verdicts and reactions: a stage returns None (fine) or a ``Verdict(kind, detail)``. What is done about each kind is
+one table for the whole stack, ``runtime/motion/reactions.py`` (its SafetyAction - CLAMP, REJECT, HOLD, BRAKE,
+ESTOP - and its layer); ``_react`` carries it out: logs the event and, for BRAKE, starts the stop. A verdict of stage
+1 comes before the tracking stages (the tick becomes a braking tick); one of stages 5-7 ends them, the stage having
+put the smoother on the first step of the brake from the state that brake must start from (5: the current one; 6:
+ruckig's own fallback; 7: the previous tick's, which passed the check). The limits a stage enforces itself tick after
+tick (an unreachable goal; the filter at a joint limit or at the workspace boundary: CLAMP) are logged once per
+streak, when they start (``_rises``). The guard's verdicts are carried out by ``_guard_fallback``: brake from the
+last good command (the smoother's own state made the refused one); if that is refused too, hold the last good
+position and latch the stop.
 
 Modes (``status.mode``):
 
@@ -20,28 +42,30 @@ Modes (``status.mode``):
 * ``stopped``: e-stop (or a guard violation the brake could not fix): the last good position is held and actions are
   rejected until ``reset_estop()``.
 
-The IK and the filter integrate a joint *reference* ``q_ref`` (the IK seeds from it, the filter advances it by
-``v dt``); ruckig follows the reference from its own previous output, so the command stream is continuous to the
-acceleration. The measured state is used for the target's lead bound, the ``ee`` action frame, and the watchdogs.
+The IK integrates a joint *reference* ``q_ref`` (it seeds from it, and its velocity advances it by ``v_des dt`` each
+tick); the servo pulls ruckig's own previous output toward the reference, through the filter, so the command stream
+is continuous to the acceleration. The measured state is used for the target's lead bound, the ``ee`` action frame,
+and the watchdogs.
 
-Every intervention is a SafetyEvent in ``events`` (streaks of the same per-tick condition are logged once, on the
-rising edge).
+Timing (``timer``, which ``cogact-bench control`` reads): ``with`` blocks around the stages (runtime/motion/timing.py)
+record ``ik`` (tick stages 1-3), ``filter`` (4-5), ``ruckig`` (6-7, or the brake's step), ``guard`` (8) and the whole
+``tick``; ``stop_check`` on its own; ``frames`` (action stages 1-2) and ``target`` (3) per applied action.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.contracts import JointCommand, JointState, SafetyAction, SafetyEvent, SafetyLog
+from runtime.contracts import JointCommand, JointState, SafetyAction, SafetyLog
 from runtime.limits import RobotLimits
 from runtime.motion.frames import ActionFrame
 from runtime.motion.guard import FinalGuard
 from runtime.motion.ik import IKResult, PlacoIK
+from runtime.motion.reactions import Verdict
 from runtime.motion.safety_filter import FilterLimits, SafetyFilter
 from runtime.motion.smoothing import JointSmoother, SmootherMode
 from runtime.motion.stop_check import StopCheck
@@ -60,6 +84,12 @@ class Mode(str, enum.Enum):
     HOLDING = "holding"
     BRAKING = "braking"
     STOPPED = "stopped"
+
+
+#: the modes in which a tick runs the tracking stages (2-7)
+TRACKING_MODES = (Mode.TRACKING, Mode.HOLDING)
+#: an action's six numbers, for the detail that names the non-finite ones
+DELTA_NAMES = ("dx", "dy", "dz", "r1", "r2", "r3")
 
 
 @dataclass
@@ -111,6 +141,9 @@ class MotionController:
         self.events = SafetyLog()
         self.status = ControllerStatus()
         self.timer = StageTimer()
+        self._laps = self.timer.tick_laps()
+        self._step_laps = self.timer.step_laps()
+        self._time_stop_check = self.timer.timed("stop_check")
 
         #: every layer's limits, computed once (runtime/limits.py: the margined joint range for the IK, the filter,
         #: the smoother and the stop check; the hard range for the guard)
@@ -136,6 +169,8 @@ class MotionController:
         self._q_shape = (n,)
         self.q_ref = np.zeros(n)
         self._v_des = np.zeros(n)
+        self._v_safe = np.zeros(n)  # the filter's velocity for ruckig (stage 5 -> 6)
+        self._prev = (np.zeros(n), np.zeros(n), np.zeros(n))  # the state before ruckig's step (stage 6 -> 7)
         self._q_meas = np.zeros(n)
         self._T_goal = np.eye(4)
         self._t_last = 0.0
@@ -143,20 +178,34 @@ class MotionController:
         self._ready = False
         self._streaks: set[str] = set()
 
-    # ------------------------------------------------------------------------------------------------ events
-    def _event(self, kind: str, detail: str, action: SafetyAction, layer: str, t: float | None = None) -> None:
-        self.events.add(SafetyEvent(kind, detail, self._t_last if t is None else t, action, layer))
+    # ------------------------------------------------------------------------------------------------ verdicts
+    def _log(self, v: Verdict, t: float | None = None) -> None:
+        """The verdict's SafetyEvent (reaction and layer from the table) at t, by default the latest time seen."""
+        self.events.add(v.event(self._t_last if t is None else t))
 
-    def _emit_target(self, kind: str, detail: str, action: SafetyAction) -> None:
-        self._event(kind, detail, action, "target")
+    def _react(self, v: Verdict, t: float) -> None:
+        """Carry out a verdict found inside the controller: log it and do what the table says. CLAMP and REJECT need
+        nothing more (the stage clamped; the caller drops the input); BRAKE starts the jerk-limited stop if the arm
+        is tracking or holding (a braking or stopped arm goes on as it is). The controller's stages give no HOLD or
+        ESTOP verdicts; the guard's ESTOP is ``_guard_fallback``'s."""
+        self._log(v, t)
+        if v.reaction is SafetyAction.BRAKE and self.status.mode in TRACKING_MODES:
+            self._start_brake(v.detail)
 
-    def _edge(self, kind: str, active: bool, detail: str, action: SafetyAction, layer: str) -> None:
-        """Log a per-tick condition once when it starts."""
-        if active and kind not in self._streaks:
-            self._streaks.add(kind)
-            self._event(kind, detail, action, layer)
-        elif not active:
+    def _emit_target(self, v: Verdict) -> None:
+        """The target's clamps (CLAMP verdicts), at the policy step's time."""
+        self._react(v, self._t_last)
+
+    def _rises(self, kind: str, active: bool) -> bool:
+        """Whether a per-tick condition starts on this tick: a stage that keeps clamping is logged once per streak.
+        (Callers skip the call when the condition is off and no streak is on: then nothing starts or ends.)"""
+        if not active:
             self._streaks.discard(kind)
+            return False
+        if kind in self._streaks:
+            return False
+        self._streaks.add(kind)
+        return True
 
     # ------------------------------------------------------------------------------------------------ lifecycle
     def reset(self, state: JointState) -> None:
@@ -191,7 +240,7 @@ class MotionController:
     def hold(self, reason: str, t: float | None = None) -> None:
         """Freeze the target at the current goal (the arm settles there and stays)."""
         t = self._t_last if t is None else t
-        self._event("hold", reason, SafetyAction.HOLD, "controller", t)
+        self._log(Verdict("hold", reason), t)
         if self.status.mode in (Mode.TRACKING, Mode.HOLDING):
             p, R = self.interp.at(t)
             p, R = p.copy(), R.copy()
@@ -200,9 +249,9 @@ class MotionController:
             self.status.mode = Mode.HOLDING
             self.status.reason = reason
 
-    def brake(self, reason: str, action: SafetyAction = SafetyAction.BRAKE, t: float | None = None) -> None:
+    def brake(self, reason: str, t: float | None = None) -> None:
         """Jerk-limited stop now, then hold."""
-        self._event("brake" if action is SafetyAction.BRAKE else action.value, reason, action, "controller", t)
+        self._log(Verdict("brake", reason), t)
         self._start_brake(reason)
 
     def _start_brake(self, reason: str) -> None:
@@ -214,7 +263,7 @@ class MotionController:
 
     def estop(self, reason: str, t: float | None = None) -> None:
         """Brake, then stay stopped until reset_estop()."""
-        self._event("estop", reason, SafetyAction.ESTOP, "controller", t)
+        self._log(Verdict("estop", reason), t)
         self.status.estop_latched = True
         self._start_brake(reason)
 
@@ -233,173 +282,209 @@ class MotionController:
     # ------------------------------------------------------------------------------------------------ policy step
     def apply_action(self, delta6: np.ndarray, t: float) -> None:
         """One policy step: the TCP should move by delta6 (policy frame and convention) over the next policy period."""
-        t0 = time.perf_counter_ns()
-        self._t_last = max(self._t_last, float(t)) if self._ready else float(t)
-        if not self._ready:
-            raise RuntimeError("MotionController.apply_action before reset(state)")
-        self.status.actions += 1
+        laps = self._step_laps
+        with laps:  # StageTimer: frames (the check included), target; a rejected action leaves no sample
+            self._t_last = max(self._t_last, float(t)) if self._ready else float(t)
+            if not self._ready:
+                raise RuntimeError("MotionController.apply_action before reset(state)")
+            self.status.actions += 1
+            d = self._check_action(delta6)  # 1. action check
+            if isinstance(d, Verdict):
+                self._react(d, t)  # REJECT: dropped, the target kept
+                return
+            with laps.frames:
+                dp_b, dR_b, p_meas, R_meas = self._to_base(d)  # 2. frames
+            with laps.target:
+                self._retarget(dp_b, dR_b, p_meas, R_meas, t)  # 3. target
+
+    def _check_action(self, delta6: np.ndarray) -> np.ndarray | Verdict:
+        """1. The delta as 6 finite numbers, or the verdict that rejects it (as any action while braking or stopped)."""
         mode = self.status.mode
-        if mode in (Mode.BRAKING, Mode.STOPPED):
-            self._event("action_while_stopped", f"action dropped: the arm is {mode.value}", SafetyAction.REJECT, "policy_output", t)
-            return
+        if mode is Mode.BRAKING or mode is Mode.STOPPED:
+            return Verdict("action_while_stopped", f"action dropped: the arm is {mode.value}")
         try:
             d = np.asarray(delta6, dtype=float).reshape(-1)
         except (TypeError, ValueError):
             d = np.full(1, np.nan)
         if d.shape != (6,):
-            self._event("bad_action_shape", f"delta action needs 6 numbers, got shape {d.shape}", SafetyAction.REJECT, "policy_output", t)
-            return
+            return Verdict("bad_action_shape", f"delta action needs 6 numbers, got shape {d.shape}")
         if not all_true(np.isfinite(d)):
-            names = ("dx", "dy", "dz", "r1", "r2", "r3")
-            bad = ", ".join(f"{names[i]}={d[i]}" for i in np.flatnonzero(~np.isfinite(d)))
-            self._event("non_finite_action", f"action rejected, target kept: {bad}", SafetyAction.REJECT, "policy_output", t)
-            return
+            bad = ", ".join(f"{DELTA_NAMES[i]}={d[i]}" for i in np.flatnonzero(~np.isfinite(d)))
+            return Verdict("non_finite_action", f"action rejected, target kept: {bad}")
+        return d
+
+    def _to_base(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """2. The delta in the base frame ``(dp, dR)``, and the measured TCP pose ``(p, R)`` it was turned with."""
         T_meas = self.kin.fk(self._q_meas)
         p_meas, R_meas = T_meas[:3, 3].copy(), T_meas[:3, :3].copy()
         dp_b, dR_b = self.frame.to_base(d, R_meas)
-        t1 = time.perf_counter_ns()
+        return dp_b, dR_b, p_meas, R_meas
+
+    def _retarget(self, dp_b: np.ndarray, dR_b: np.ndarray, p_meas: np.ndarray, R_meas: np.ndarray, t: float) -> None:
+        """3. The next target (its clamps are CLAMP verdicts), interpolated toward from the current goal."""
         p0, R0 = self.interp.at(t)
         p0, R0 = p0.copy(), R0.copy()
         p1, R1 = self.target.step(dp_b, dR_b, p_meas, R_meas)
         self.interp.start(p0, R0, p1, R1, t, self.policy_period)
         self.status.mode = Mode.TRACKING
-        t2 = time.perf_counter_ns()
-        self.timer.record("frames", t1 - t0)
-        self.timer.record("target", t2 - t1)
 
     # ------------------------------------------------------------------------------------------------ control tick
-    def _check_state(self, state: JointState, t: float) -> tuple[str, str] | None:
-        """(kind, sentence) of the first check the measured state fails - finite, fresh, following the command -
-        or None."""
+    def tick(self, state: JointState, t: float) -> JointCommand:
+        """One control tick: the joint command to send now. The stages in their order (module docstring); the first
+        verdict of stages 5-7 ends the tracking stages (the stage has put the smoother on the brake's first step)."""
+        if not self._ready:
+            raise RuntimeError("MotionController.tick before reset(state)")
+        st, laps = self.status, self._laps
+        with laps:  # StageTimer: ik, filter, ruckig (each from the end of the one before), guard (the rest), tick
+            self._t_last = float(t)
+            st.ticks += 1
+            bad = self._check_state(state, t)  # 1. state check
+            if bad is not None:
+                self._react(bad, t)  # BRAKE: this tick is a braking one
+            if st.mode in TRACKING_MODES:
+                with laps.ik:
+                    if self._tick_index % self.ik_every == 0:
+                        self._ik(self._goal(t), t)  # 2. target -> 3. IK: v_des (every ik_every tracking ticks)
+                    self._tick_index += 1
+                    self.q_ref = self.q_ref + self._v_des * self.dt  # the reference follows v_des
+                with laps.filter:
+                    v_servo = self.smoother.servo_velocity(self.q_ref, self._v_des)  # 4. servo
+                    bad = self._filter(v_servo, t)  # 5. safety filter
+                with laps.ruckig:
+                    bad = bad or self._ruckig() or self._stop_check()  # 6. ruckig -> 7. stop check
+                    if bad is not None:
+                        self._react(bad, t)  # BRAKE (stages 5-7 took the brake's first step)
+            else:  # braking or stopped: stages 2-7 give way to the brake (no IK, no filter: they take no time)
+                laps.ik.skip()
+                laps.filter.skip()
+                with laps.ruckig:
+                    self._brake_step(t)  # the brake's next step
+            cmd = self._guard(t)  # 8. guard
+        st.last_command_t = t
+        return cmd
+
+    def _check_state(self, state: JointState, t: float) -> Verdict | None:
+        """1. The measured state: finite, fresh, following the command. A good one becomes the measured state."""
         q = state.q
         err = math.nan
         if isinstance(q, np.ndarray) and q.shape == self._q_shape:
             err = float(_max(np.abs(q - self.smoother.q)))  # finite only if q is (inf and NaN propagate)
         if not math.isfinite(err):
             if not isinstance(q, np.ndarray) or q.shape != self._q_shape or not (np.isfinite(q)).all():
-                return "non_finite_state", f"measured joint state is not {self.kin.dof} finite angles: {q!r}"
+                return Verdict("non_finite_state", f"measured joint state is not {self.kin.dof} finite angles: {q!r}")
         if not math.isfinite(state.t) or t - state.t > self.driver_silence_s:
-            return "stale_joint_state", f"joint state is {t - state.t:.4f} s old (limit {self.driver_silence_s:.4f} s)"
+            return Verdict("stale_joint_state",
+                           f"joint state is {t - state.t:.4f} s old (limit {self.driver_silence_s:.4f} s)")
         if err > self.following_error_rad:
-            return "following_error", f"measured joints {err:.4f} rad from the command (limit {self.following_error_rad:.4f})"
+            return Verdict("following_error",
+                           f"measured joints {err:.4f} rad from the command (limit {self.following_error_rad:.4f})")
+        self._q_meas = state.q.copy()
         return None
 
-    def tick(self, state: JointState, t: float) -> JointCommand:
-        """One control tick: the joint command to send now."""
-        if not self._ready:
-            raise RuntimeError("MotionController.tick before reset(state)")
-        t0 = time.perf_counter_ns()
-        self._t_last = float(t)
+    def _goal(self, t: float) -> np.ndarray:
+        """2. The Cartesian goal at t, interpolated toward the target (one 4x4 array, reused)."""
+        p, R = self.interp.at(t)
+        T = self._T_goal
+        T[:3, :3] = R
+        T[:3, 3] = p
+        return T
+
+    def _ik(self, T_goal: np.ndarray, t: float) -> None:
+        """3. One placo QP step from the reference toward the goal: ``v_des`` for the next ``ik_every`` ticks. An
+        unreachable goal gets the best pose (ik_unreachable, CLAMP: logged when it starts)."""
+        res: IKResult = self.ik.solve(T_goal, self.q_ref)
+        self._v_des = (res.q - self.q_ref) * (1.0 / (self.dt * self.ik_every))
         st = self.status
-        st.ticks += 1
-        bad = self._check_state(state, t)
-        if bad is None:
-            self._q_meas = state.q.copy()
-        else:
-            # every bad input is an event; the command stream continues from its own state (never the bad one)
-            self._event(bad[0], bad[1], SafetyAction.BRAKE, "watchdog", t)
-            if st.mode in (Mode.TRACKING, Mode.HOLDING):
-                self._start_brake(bad[1])
+        st.ik_flags = res.flags
+        st.ik_position_error_m = res.position_error_m
+        st.ik_rotation_error_rad = res.rotation_error_rad
+        if (res.unreachable or self._streaks) and self._rises("ik_unreachable", res.unreachable):
+            self._react(Verdict("ik_unreachable", f"target not reachable: best pose {res.position_error_m * 1e3:.1f} "
+                                                  f"mm / {res.rotation_error_rad:.3f} rad away"), t)
 
-        t_ik = t_filter = t_ruckig = t0
-        if st.mode in (Mode.TRACKING, Mode.HOLDING):
-            p, R = self.interp.at(t)
-            T = self._T_goal
-            T[:3, :3] = R
-            T[:3, 3] = p
-            if self._tick_index % self.ik_every == 0:
-                res: IKResult = self.ik.solve(T, self.q_ref)
-                self._v_des = (res.q - self.q_ref) * (1.0 / (self.dt * self.ik_every))
-                self.q_ref = self.q_ref + self._v_des * self.dt
-                st.ik_flags = res.flags
-                st.ik_position_error_m = res.position_error_m
-                st.ik_rotation_error_rad = res.rotation_error_rad
-                if res.unreachable or "ik_unreachable" in self._streaks:  # (the sentence only when it is logged)
-                    self._edge(
-                        "ik_unreachable",
-                        res.unreachable,
-                        f"target not reachable: best pose {res.position_error_m * 1e3:.1f} mm / "
-                        f"{res.rotation_error_rad:.3f} rad away",
-                        SafetyAction.CLAMP,
-                        "ik",
-                    )
-            else:
-                self.q_ref = self.q_ref + self._v_des * self.dt
-            self._tick_index += 1
-            t_ik = time.perf_counter_ns()
-            sm = self.smoother
-            v_servo = sm.servo_velocity(self.q_ref, self._v_des)
-            T_c, J = self.stop_check.kinematics_of(sm.q) or self.kin.fk_and_jacobian(sm.q)
-            fr = self.filter.solve(sm.q, v_servo, T_c[:3, 3], J[:3], sm.dq)
-            sm.release(fr.released)
-            t_filter = time.perf_counter_ns()
-            st.filter_active = fr.modified
-            if not fr.feasible:
-                self._event("filter_infeasible", fr.detail, SafetyAction.BRAKE, "filter", t)
-                self._start_brake(fr.detail)
-                sm.step_brake()
-            else:
-                self._edge("filter_joint_limit", fr.joint_bound_active, "joint motion limited near a joint limit",
-                           SafetyAction.CLAMP, "filter")
-                self._edge("filter_workspace", fr.workspace_active, "TCP motion limited at the workspace boundary",
-                           SafetyAction.CLAMP, "filter")
-                q0, dq0, ddq0 = sm.q, sm.dq, sm.ddq
-                res_r = sm.track_velocity(fr.v)
-                if sm.mode is SmootherMode.BRAKING:
-                    self._event("ruckig_error", f"ruckig returned {res_r}", SafetyAction.BRAKE, "ruckig", t)
-                    self._start_brake(f"ruckig returned {res_r}")
-                else:
-                    t_sc = time.perf_counter_ns()
-                    why = self.stop_check.check(sm.q, sm.dq, sm.ddq)
-                    self.timer.record("stop_check", time.perf_counter_ns() - t_sc)
-                    if why is not None:
-                        # the new state could not stop safely: brake from the previous one (checked last tick)
-                        self._event("stop_check", why, SafetyAction.BRAKE, "stop_check", t)
-                        sm.reset(q0, dq0, ddq0)
-                        self._start_brake(why)
-                        sm.step_brake()
-            t_ruckig = time.perf_counter_ns()
-        else:
-            t_ik = t_filter = time.perf_counter_ns()
-            self.smoother.step_brake()
-            t_ruckig = time.perf_counter_ns()
-            if self.smoother.stopped and st.mode is Mode.BRAKING:
-                if st.estop_latched:
-                    st.mode = Mode.STOPPED
-                else:
-                    self._anchor(self.smoother.q, t)
-                    st.mode = Mode.HOLDING
+    def _filter(self, v_servo: np.ndarray, t: float) -> Verdict | None:
+        """5. The safety filter at the command state (its TCP pose and Jacobian from the stop check's cache when the
+        state is the one it checked): the velocity for ruckig, ``_v_safe``, its clamps logged when they start. If
+        infeasible: the brake's first step from the current state, and the verdict."""
+        sm = self.smoother
+        T_c, J = self.stop_check.kinematics_of(sm.q) or self.kin.fk_and_jacobian(sm.q)
+        fr = self.filter.solve(sm.q, v_servo, T_c[:3, 3], J[:3], sm.dq)
+        sm.release(fr.released)
+        self.status.filter_active = fr.modified
+        if not fr.feasible:
+            sm.step_brake()
+            return Verdict("filter_infeasible", fr.detail)
+        if fr.joint_bound_active or fr.workspace_active or self._streaks:  # else nothing starts or ends
+            if self._rises("filter_joint_limit", fr.joint_bound_active):
+                self._react(Verdict("filter_joint_limit", "joint motion limited near a joint limit"), t)
+            if self._rises("filter_workspace", fr.workspace_active):
+                self._react(Verdict("filter_workspace", "TCP motion limited at the workspace boundary"), t)
+        self._v_safe = fr.v
+        return None
 
+    def _ruckig(self) -> Verdict | None:
+        """6. One jerk-limited step toward the filter's velocity (the state before it kept for the stop check). On an
+        error ruckig has already switched to its brake and taken the first step (``JointSmoother.track_velocity``)."""
+        sm = self.smoother
+        self._prev = sm.q, sm.dq, sm.ddq
+        res = sm.track_velocity(self._v_safe)
+        if sm.mode is SmootherMode.BRAKING:
+            return Verdict("ruckig_error", f"ruckig returned {res}")
+        return None
+
+    def _stop_check(self) -> Verdict | None:
+        """7. The new state must have a brake that stays inside the joint range and the box. If not, the smoother goes
+        back to the previous state (which passed this check on the tick before) and takes the brake's first step."""
+        sm = self.smoother
+        with self._time_stop_check:
+            why = self.stop_check.check(sm.q, sm.dq, sm.ddq)
+        if why is None:
+            return None
+        sm.reset(*self._prev)
+        sm.step_brake()
+        return Verdict("stop_check", why)
+
+    def _brake_step(self, t: float) -> None:
+        """Braking or stopped: the brake's next step (standing still once stopped). When the brake ends the arm holds
+        where it stopped (the target re-anchored there), or stays stopped after an e-stop."""
+        sm, st = self.smoother, self.status
+        sm.step_brake()
+        if sm.stopped and st.mode is Mode.BRAKING:
+            if st.estop_latched:
+                st.mode = Mode.STOPPED
+            else:
+                self._anchor(sm.q, t)
+                st.mode = Mode.HOLDING
+
+    def _guard(self, t: float) -> JointCommand:
+        """8. The final guard's check of the command; a refused one is replaced by ``_guard_fallback``'s."""
         sm = self.smoother
         cmd = JointCommand(sm.q, sm.dq, sm.ddq, t)
         why = self.guard.check(cmd)
-        if why is not None:
-            cmd = self._guard_fallback(why, t)
-        t_end = time.perf_counter_ns()
-        self.timer.record_tick(t0, t_ik, t_filter, t_ruckig, t_end)
-        st.last_command_t = t
-        return cmd
+        return cmd if why is None else self._guard_fallback(Verdict("guard_violation", why), t)
 
-    def _guard_fallback(self, why: str, t: float) -> JointCommand:
-        """The guard refused a command: brake from the last good command; if that is refused too, hold it."""
-        self._event("guard_violation", why, SafetyAction.BRAKE, "guard", t)
+    def _guard_fallback(self, v: Verdict, t: float) -> JointCommand:
+        """The guard refused a command (guard_violation, BRAKE): brake from the last good command - the smoother's
+        own state made the refused one. If the guard refuses that too (guard_hold, ESTOP), hold the last good
+        position and latch the stop."""
+        self._log(v, t)
         good = self.guard.last_good
         assert good is not None
         q, dq, ddq = good
-        self.smoother.reset(q, dq, ddq)
-        self.smoother.step_brake()
-        if self.status.mode is not Mode.STOPPED:
-            self.status.mode = Mode.BRAKING
-            self.status.reason = why
-        sm = self.smoother
+        sm, st = self.smoother, self.status
+        sm.reset(q, dq, ddq)
+        sm.step_brake()
+        if st.mode is not Mode.STOPPED:
+            st.mode = Mode.BRAKING
+            st.reason = v.detail
         cmd = JointCommand(sm.q, sm.dq, sm.ddq, t)
-        why2 = self.guard.check(cmd)
-        if why2 is None:
+        why = self.guard.check(cmd)
+        if why is None:
             return cmd
-        self._event("guard_hold", f"brake refused too ({why2}); holding the last good position", SafetyAction.ESTOP, "guard", t)
+        self._log(Verdict("guard_hold", f"brake refused too ({why}); holding the last good position"), t)
         hold = JointCommand(q.copy(), np.zeros_like(q), np.zeros_like(q), t)
         self.guard.accept(hold)
-        self.smoother.reset(q)
-        self.status.mode = Mode.STOPPED
-        self.status.estop_latched = True
+        sm.reset(q)
+        st.mode = Mode.STOPPED
+        st.estop_latched = True
         return hold

@@ -12,7 +12,8 @@ time went: ``lost = (end_k - t_k) - cpu_k``, with cpu_k the thread's CPU time in
 preempted by another task, or (under SCHED_FIFO on a VM) its virtual CPU was descheduled by the host. The rest are
 overruns of the loop's own work. Both count as missed; ``LoopStats.missed_own_fraction`` is the share the loop's
 code is answerable for. ``cfg.watchdog.max_consecutive_overruns``
-overruns in a row call ``on_overruns`` once per streak (the controller brakes there) and record a SafetyEvent.
+overruns in a row call ``on_overruns`` once per streak and record a ``loop_overrun`` verdict (BRAKE in the reaction
+table, runtime/motion/reactions.py: the session's ``on_overruns`` carries it out on the controller).
 
 The tick callback gets ``(k, t_k)`` and returns False to stop the loop.
 """
@@ -25,7 +26,8 @@ from typing import Callable
 
 import numpy as np
 
-from runtime.contracts import SafetyAction, SafetyEvent, SafetyLog
+from runtime.contracts import SafetyLog
+from runtime.motion.reactions import Verdict
 
 TickFn = Callable[[int, float], bool | None]
 
@@ -146,7 +148,7 @@ class RealTimeLoop:
                 if consecutive >= self.max_consecutive_overruns and not fired:
                     fired = True
                     reason = f"{consecutive} control ticks in a row overran the {period * 1e3:.2f} ms period"
-                    self.log.add(SafetyEvent("loop_overrun", reason, end, SafetyAction.BRAKE, "watchdog"))
+                    self.log.add(Verdict("loop_overrun", reason).event(end))
                     if self._on_overruns is not None:
                         self._on_overruns(reason)
                 # skip the deadlines already passed

@@ -1,7 +1,7 @@
 """The Cartesian TCP target: per-step caps, composition, workspace clamp, lead bound, and its interpolation.
 
 Safety layers 1-2 of docs/architecture.md live here. One policy step turns a base-frame delta ``(dp, dR)`` into a
-new target pose in this order (each check emits a SafetyEvent when it acts):
+new target pose in this order (each check emits a CLAMP verdict when it acts, runtime/motion/reactions.py):
 
 1. caps: ``|dp| <= max_step_translation_m`` and ``angle(dR) <= max_step_rotation_rad``; a delta over a cap is scaled
    down along its own direction (``dp * cap / |dp|``; ``exp(log(dR) * cap / angle)``) so its direction survives.
@@ -24,11 +24,11 @@ from typing import Callable
 
 import numpy as np
 
-from runtime.contracts import SafetyAction
 from runtime.limits import RobotLimits
 from runtime.motion.frames import matrix_to_rotvec, rotation_angle, rotvec_to_matrix, rotvec_xyz_to_matrix
+from runtime.motion.reactions import Verdict
 
-EmitFn = Callable[[str, str, SafetyAction], None]
+EmitFn = Callable[[Verdict], None]
 
 
 @dataclass(frozen=True)
@@ -100,7 +100,7 @@ class CartesianTarget:
         lim = self.limits
         dp, dR, note = cap_delta(dp_b, dR_b, lim.max_step_translation_m, lim.max_step_rotation_rad)
         if note:
-            self._emit("delta_capped", note, SafetyAction.CLAMP)
+            self._emit(Verdict("delta_capped", note))
         p = self.p + dp
         R = dR @ self.R
 
@@ -109,28 +109,26 @@ class CartesianTarget:
         d = float(np.linalg.norm(lead))
         if d > lim.max_lead_m:
             p = p_meas + lead * (lim.max_lead_m / d)
-            self._emit("target_lead", f"target {d:.4f} m from the measured TCP > {lim.max_lead_m:.4f} m", SafetyAction.CLAMP)
+            self._emit(Verdict("target_lead", f"target {d:.4f} m from the measured TCP > {lim.max_lead_m:.4f} m"))
         R_rel = R @ R_meas.T
         ang = rotation_angle(R_rel)
         if ang > lim.max_lead_rad:
             w = matrix_to_rotvec(R_rel)
             R = rotvec_to_matrix(w * (lim.max_lead_rad / ang)) @ R_meas
-            self._emit(
+            self._emit(Verdict(
                 "target_lead_rotation",
                 f"target {ang:.4f} rad from the measured TCP orientation > {lim.max_lead_rad:.4f} rad",
-                SafetyAction.CLAMP,
-            )
+            ))
 
         # 4. workspace box and table plane
         pc = np.minimum(np.maximum(p, lim.box_min), lim.box_max)
         if not np.array_equal(pc, p):
             axes = "".join("xyz"[i] for i in range(3) if pc[i] != p[i])
             below_table = p[2] < lim.box_min[2]
-            self._emit(
+            self._emit(Verdict(
                 "target_table_plane" if below_table and axes == "z" else "target_workspace",
                 f"target ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m outside the workspace on {axes}; clamped",
-                SafetyAction.CLAMP,
-            )
+            ))
             p = pc
         self.p = p
         self.R = R

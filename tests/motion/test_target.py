@@ -19,7 +19,7 @@ def limits(configs):
 
 def make(limits):
     events = []
-    t = CartesianTarget(limits, lambda k, d, a: events.append((k, d, a)))
+    t = CartesianTarget(limits, lambda v: events.append((v.kind, v.detail, v.reaction)))
     t.reset(np.array([0.4, 0.0, 0.3]), np.eye(3))
     return t, events
 
