@@ -102,7 +102,7 @@ def calibration_config(cfg):
 
 
 class DirectMotion:
-    """The runtime's motion stack (runtime/app.py's make_motion_controller: target limits, IK, safety-filter QP,
+    """The runtime's motion stack (runtime/stack.py's make_motion_controller: target limits, IK, safety-filter QP,
     ruckig, final guard) ticked against `driver` at the control rate on `clock`."""
 
     def __init__(self, cfg, driver: RobotDriver, kinematics, clock: Clock | None = None,
@@ -115,7 +115,7 @@ class DirectMotion:
         self.policy_period = float(cfg.rates.policy_period_s)
 
     def begin(self, state: JointState) -> None:
-        from runtime.app import make_motion_controller
+        from runtime.stack import make_motion_controller
 
         self.controller = make_motion_controller(calibration_config(self.cfg), self.kin, None,
                                                  control_hz=self.control_hz)

@@ -152,11 +152,12 @@ def _calibrate(loaded, cfg, args, out: Path, sim_board: BoardSpec, stack: ExitSt
     from calibration.motion_link import MonotonicClock, calibration_config
     from calibration.session_agent import SessionMotion
     from calibration.wizard import CalibrationWizard, WizardError, WizardOptions
-    from runtime.app import (SessionParts, connect_driver, make_motion_controller, open_estop, open_transport,
-                             start_camera, start_estop_sources, start_simulator, stop_session_on_signals)
+    from runtime.app import (connect_driver, open_estop, open_transport, start_camera, start_estop_sources,
+                             start_simulator, stop_session_on_signals)
     from runtime.gripper import gripper_channel
     from runtime.kinematics import ArmKinematics
     from runtime.session import ControlSession
+    from runtime.stack import build_session_parts
     from runtime.status_line import StatusPrinter
 
     options = WizardOptions(n_poses=args.poses or cfg.calibration.poses, settle_s=cfg.calibration.settle_s,
@@ -179,18 +180,21 @@ def _calibrate(loaded, cfg, args, out: Path, sim_board: BoardSpec, stack: ExitSt
             return _fail(str(e))
         return 0
 
-    motion = make_motion_controller(calibration_config(cfg), kin, None)
-    driver = connect_driver(cfg, sim, stack, _log)
-    gripper_errors: list[Exception] = []
-    gripper = gripper_channel(driver.gripper, gripper_errors.append)  # the wizard never moves the gripper
-    stack.callback(gripper.close)
-    start_estop_sources(cfg, zsession, latch, stack, _log)
     agent = SessionMotion(cfg.rates.control_hz, cfg.rates.policy_period_s)
+
+    def make_gripper(driver):
+        gripper = gripper_channel(driver.gripper, lambda _e: None)  # the wizard never moves the gripper
+        stack.callback(gripper.close)
+        return gripper
+
+    # the wizard is the session's motion source; its actions are in the base frame (calibration_config)
+    parts = build_session_parts(cfg, camera=camera, agent=agent, motion_cfg=calibration_config(cfg),
+                                connect_driver=lambda: connect_driver(cfg, sim, stack, _log), make_gripper=make_gripper,
+                                estop_latch=latch, sim=sim, zenoh=zsession)
+    motion, driver = parts.motion, parts.driver
+    start_estop_sources(cfg, zsession, latch, stack, _log)
     wizard = CalibrationWizard(cfg, None, camera, kin, out, options, say=_say, motion=agent)
     agent.procedure = lambda _motion: wizard.run()
-    parts = SessionParts(cfg=cfg, driver=driver, camera=camera, motion=motion, ensembler=None, gripper_mapper=None,
-                         gripper=gripper, worker=None, estop_latch=latch, t_base_cam=None, sim=sim, zenoh=zsession,
-                         agent=agent)
     session = ControlSession(parts, status=StatusPrinter(enabled=False))
     stop_session_on_signals(session)
     if cfg.estop.zenoh_key:

@@ -2,8 +2,9 @@
 
 Build order (each step fails with a clear message before the arm is touched):
     simulator process (sim profiles only) -> zenoh session -> camera -> calibration (T_base_cam, warnings)
-    -> kinematics + MotionController -> ensembler + gripper mapping -> policy client -> policy worker
-    -> driver.connect() -> e-stop sources -> ControlSession.run()
+    -> policy client -> runtime/stack.py's build_session_parts (kinematics + MotionController -> ensembler +
+    gripper mapping -> recorder / viewer -> policy worker -> driver.connect() -> gripper channel)
+    -> e-stop sources -> ControlSession.run()
 (the zenoh e-stop endpoint, estop.listen, and the check that a remote policy answers come before all of it)
 Tear-down runs in reverse whatever happened, so the driver always gets its stop and disconnect.
 """
@@ -14,13 +15,12 @@ import signal
 import sys
 import threading
 from contextlib import ExitStack
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Protocol
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from drivers.base import Camera, DriverError, Gripper, RobotDriver
+from drivers.base import DriverError, Gripper, RobotDriver
 from runtime.cli.exit_codes import ExitCode
 from runtime.config.load import ConfigError, LoadedConfig
 from runtime.config.schema import RobotConfig
@@ -28,69 +28,17 @@ from runtime.estop import CanEStop, EStopLatch, KeyboardEStop, ZenohEStop
 from runtime.gripper import gripper_channel
 from runtime.session import ControlSession, format_summary
 from runtime.sim_launcher import SimLaunchError
+from runtime.stack import GripperChannel, build_session_parts
 from runtime.status_line import StatusPrinter
 
-if TYPE_CHECKING:  # the parts' types, for the reader and the type checker (each module imports them where it builds them)
-    from runtime.cli.exit_codes import ExitCode as _ExitCode
-    from runtime.contracts import JointState
+if TYPE_CHECKING:  # the parts' types, for the reader and the type checker
     from runtime.ensemble.base import Ensembler
-    from runtime.gripper import GripperMapper
     from runtime.motion.controller import MotionController
-    from runtime.policy_worker import PolicyWorker
-    from runtime.sim_launcher import SimProcess
     from runtime.viewer.tap import SessionTap
 
 
 class LaunchError(RuntimeError):
     """A part could not be started; the message says which and why."""
-
-
-class GripperChannel(Protocol):
-    """Where the session sends gripper requests (runtime/gripper/): GripperCommander over the arm's or the CAN
-    gripper (its own thread: some vendors block), NoGripper for an arm without one, or, on simulated time,
-    runtime/sim_time/session.py's InlineGripper."""
-
-    def request(self, opening: float, force: float | None = None) -> None: ...
-
-    def close(self) -> None: ...
-
-
-class MotionAgent(Protocol):
-    """A motion source run instead of the policy worker (the calibration wizard, calibration/session_agent.py; the
-    calls and their threads: runtime/session.py's docstring)."""
-
-    def start(self) -> None: ...
-
-    def step(self, now: float, state: JointState, motion: MotionController) -> None: ...
-
-    def finished(self) -> tuple[str, _ExitCode] | None: ...
-
-    def abort(self, reason: str) -> None: ...
-
-    def stop(self, reason: str) -> None: ...
-
-
-@dataclass
-class SessionParts:
-    """Everything a ControlSession runs, built by the caller (cogact-run, simulated time, the in-process harness, the
-    calibration wizard). A session runs either the policy (worker + ensembler + gripper_mapper) or an agent."""
-
-    cfg: RobotConfig
-    driver: RobotDriver
-    camera: Camera
-    motion: MotionController
-    ensembler: Ensembler | None  # None with an agent
-    gripper_mapper: GripperMapper | None  # None with an agent
-    gripper: GripperChannel
-    worker: PolicyWorker | None  # None with an agent
-    estop_latch: EStopLatch
-    t_base_cam: np.ndarray | None
-    recorder: SessionTap | None = None  # the recorder and / or the viewer, at their hand-over points
-    task_checker: Callable[[], tuple[bool, str]] | None = None
-    sim: SimProcess | None = None  # the simulator process of a sim profile run by cogact-run
-    zenoh: Any = None  # the zenoh session (zenoh.Session) the parts share, if any
-    extras: dict = field(default_factory=dict)
-    agent: MotionAgent | None = None
 
 
 # ------------------------------------------------------------------------------------------------------ parts
@@ -127,16 +75,6 @@ def load_t_base_cam(loaded: LoadedConfig, cfg: RobotConfig, camera_serial: str, 
         return read_t_base_cam(loaded, cfg, camera_serial, warn)
     except HandEyeSetupError as e:
         raise LaunchError(str(e)) from None
-
-
-def make_motion_controller(cfg: RobotConfig, kinematics, t_base_cam: np.ndarray | None, control_hz: float | None = None):
-    """The motion core with the YAML's tuning (motion: ik_every, filter_solver, self_collision, following error)."""
-    from runtime.motion.controller import MotionController
-
-    m = cfg.motion
-    return MotionController(cfg, kinematics, t_base_cam, control_hz=control_hz, ik_every=m.ik_every,
-                            filter_solver=m.filter_solver, self_collision=m.self_collision,
-                            following_error_rad=m.following_error_rad)
 
 
 def make_driver(cfg: RobotConfig, overrides: dict) -> RobotDriver:
@@ -252,21 +190,6 @@ def ensemble_facts(cfg: RobotConfig, ensembler: Any) -> dict[str, Any]:
     return {"kind": e.kind, "horizon_k": None if k is None else int(k), "alpha": float(e.alpha)}
 
 
-class RecordingEnsembler:
-    """Hands each chunk to the recorder (or the session's taps: runtime/viewer/tap.py) on its way into the ensembler
-    (--record, --view)."""
-
-    def __init__(self, inner, recorder) -> None:
-        self.inner, self.recorder = inner, recorder
-
-    def add(self, chunk) -> bool:
-        self.recorder.chunk(chunk)
-        return self.inner.add(chunk)
-
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
-
-
 # ------------------------------------------------------------------------------------------------------ the stack
 # The steps every session takes, in build_and_run's order; cogact-calibrate (calibration/wizard_cli.py) builds its
 # session from the same steps, with the calibration wizard as the motion source instead of the policy.
@@ -351,6 +274,45 @@ def stop_session_on_signals(session: ControlSession) -> None:
 
 
 # ------------------------------------------------------------------------------------------------------ session
+def start_recorder(args, cfg: RobotConfig, instruction: str, t_base_cam: np.ndarray | None,
+                   motion: MotionController, ensembler: Ensembler | None, stack: ExitStack):
+    """--record: the episode log (runtime/recorder.py), with what the session enforces and ensembles with."""
+    from runtime.record_format import LogWriteError
+    from runtime.recorder import EpisodeRecorder
+
+    try:
+        recorder = EpisodeRecorder(args.record, instruction, {
+            "robot": cfg.name, "model": cfg.robot.model, "action_frame": cfg.policy.action_frame,
+            "rotation": cfg.policy.rotation, "policy_period_s": cfg.rates.policy_period_s,
+            "control_hz": cfg.rates.control_hz,
+            "T_base_cam": None if t_base_cam is None else np.asarray(t_base_cam).tolist(),
+            # what the session enforced and ensembled with, for cogact-report (runtime/report/settings.py)
+            "limits": session_limits(cfg), "ensemble": ensemble_facts(cfg, ensembler),
+        }, dof=len(cfg.velocity_limits()), safety_log=motion.events,
+            training_format=getattr(args, "record_format", "npz"))  # --record-format
+    except LogWriteError as e:
+        raise LaunchError(f"--record {args.record}: {e}") from None
+    stack.callback(recorder.close)  # an exception below still ends the log cleanly (idempotent)
+    return recorder
+
+
+def session_gripper(cfg: RobotConfig, driver: RobotDriver, sim, stack: ExitStack, log: Callable[[str], None],
+                    on_error: Callable[[Exception], None]) -> GripperChannel:
+    """The gripper channel: the arm controller's own gripper (driver.gripper), or the CAN gripper, a device of its
+    own (driver.gripper: can, which the schema ties to can_gripper), or none."""
+    device: Gripper | None = driver.gripper  # None when the arm has none
+    if cfg.can_gripper is not None:
+        from drivers.can_gripper.driver import CanGripper
+
+        device = CanGripper.from_config(cfg.can_gripper, sim.can_gripper_overrides if sim else None)
+        device.connect()
+        stack.callback(device.close)
+        log(f"CAN gripper on {cfg.can_gripper.interface}:{cfg.can_gripper.channel} connected")
+    gripper = gripper_channel(device, on_error)
+    stack.callback(gripper.close)
+    return gripper
+
+
 def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[str], None]) -> int:
     from runtime.preflight import preflight
 
@@ -384,87 +346,40 @@ def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[s
 
     t_base_cam = load_t_base_cam(loaded, cfg, first.camera_serial, lambda w: log(f"warning: {w}"))
 
-    from runtime.kinematics import ArmKinematics
-
-    kin = ArmKinematics.from_model(cfg.robot.model, cfg.robot.tcp_frame)
-    motion = make_motion_controller(cfg, kin, t_base_cam)
-
-    from runtime.ensemble.factory import build_ensembler
-    from runtime.gripper import GripperMapper
-
     client = remote_client
     if client is None:
         client = make_policy_client(loaded, cfg, zsession, sim, t_base_cam, preloaded=checked.policy)
         stack.callback(client.close)
-    stats_block = None
-    if cfg.policy.ensemble.kind == "adaptive" and cfg.policy.ensemble.horizon_k is None:
-        from policy.transport.statistics_meta import statistics_block
 
-        stats_block = statistics_block(client.meta(), cfg.policy.unnorm_key or None)
-    ensembler = build_ensembler(cfg.policy.ensemble, cfg.rates.policy_period_s, stats_block)
-    mapper = GripperMapper(cfg.gripper)
+    taps: dict[str, Any] = {"recorder": None, "viewer": None}
 
-    recorder = None
-    if args.record:
-        from runtime.recorder import EpisodeRecorder
+    def make_taps(motion: MotionController, ensembler: Ensembler | None) -> SessionTap | None:
+        """--record and --view: the recorder and / or the viewer, at the same hand-over points (runtime/viewer/tap.py)."""
+        from runtime.viewer.tap import combine_taps
 
-        from runtime.record_format import LogWriteError
+        if args.record:
+            taps["recorder"] = start_recorder(args, cfg, instruction, t_base_cam, motion, ensembler, stack)
+        if getattr(args, "view", None) is not None or getattr(args, "view_save", None) is not None:
+            from runtime.viewer.attach import start_viewer
+            from runtime.viewer.rerun_log import ViewerError
 
-        try:
-            recorder = EpisodeRecorder(args.record, instruction, {
-                "robot": cfg.name, "model": cfg.robot.model, "action_frame": cfg.policy.action_frame,
-                "rotation": cfg.policy.rotation, "policy_period_s": cfg.rates.policy_period_s,
-                "control_hz": cfg.rates.control_hz,
-                "T_base_cam": None if t_base_cam is None else np.asarray(t_base_cam).tolist(),
-                # what the session enforced and ensembled with, for cogact-report (runtime/report/settings.py)
-                "limits": session_limits(cfg), "ensemble": ensemble_facts(cfg, ensembler),
-            }, dof=len(cfg.velocity_limits()), safety_log=motion.events,
-                training_format=getattr(args, "record_format", "npz"))  # --record-format
-        except LogWriteError as e:
-            raise LaunchError(f"--record {args.record}: {e}") from None
-        stack.callback(recorder.close)  # an exception below still ends the log cleanly (idempotent)
-
-    viewer = None
-    if getattr(args, "view", None) is not None or getattr(args, "view_save", None) is not None:
-        from runtime.viewer.attach import start_viewer
-        from runtime.viewer.rerun_log import ViewerError
-
-        try:  # --view / --view-save: the same samples as the recorder, at the same points (runtime/viewer/tap.py)
-            viewer = start_viewer(cfg, t_base_cam, motion.events, args.view, args.view_save, log)
-        except ViewerError as e:
-            raise LaunchError(str(e)) from None
-        stack.callback(viewer.close)  # idempotent, like the recorder's
-
-    from runtime.policy_worker import PolicyWorker
-    from runtime.viewer.tap import combine_taps
-
-    tap = combine_taps(recorder, viewer)  # the recorder alone is attached as itself
-    ensembler_in = RecordingEnsembler(ensembler, tap) if tap is not None else ensembler
-    worker = PolicyWorker(camera, client, ensembler_in, instruction, cfg.rates.policy_period_s, cfg.watchdog,
-                          request_timeout=cfg.policy.request_timeout_s, safety_log=motion.events,
-                          on_frame=None if tap is None else (lambda f: tap.frame(f.t, f.seq, f.image)))
-
-    driver = connect_driver(cfg, sim, stack, log)
+            try:
+                taps["viewer"] = start_viewer(cfg, t_base_cam, motion.events, args.view, args.view_save, log)
+            except ViewerError as e:
+                raise LaunchError(str(e)) from None
+            stack.callback(taps["viewer"].close)  # idempotent, like the recorder's
+        return combine_taps(taps["recorder"], taps["viewer"])  # the recorder alone is attached as itself
 
     gripper_errors: list[Exception] = []
-    device: Gripper | None = driver.gripper  # the arm controller's own gripper, None when it has none
-    if cfg.can_gripper is not None:  # driver.gripper: can (the schema ties the two): the gripper is its own CAN device
-        from drivers.can_gripper.driver import CanGripper
-
-        device = CanGripper.from_config(cfg.can_gripper, sim.can_gripper_overrides if sim else None)
-        device.connect()
-        stack.callback(device.close)
-        log(f"CAN gripper on {cfg.can_gripper.interface}:{cfg.can_gripper.channel} connected")
-    gripper = gripper_channel(device, gripper_errors.append)
-    stack.callback(gripper.close)
-
+    parts = build_session_parts(
+        cfg, camera=camera, client=client, instruction=instruction, t_base_cam=t_base_cam, make_taps=make_taps,
+        connect_driver=lambda: connect_driver(cfg, sim, stack, log),
+        make_gripper=lambda driver: session_gripper(cfg, driver, sim, stack, log, gripper_errors.append),
+        estop_latch=latch, task_checker=sim_task_checker(zsession, sim) if sim else None, sim=sim, zenoh=zsession)
+    motion, worker = parts.motion, parts.worker
+    recorder, viewer = taps["recorder"], taps["viewer"]
     start_estop_sources(cfg, zsession, latch, stack, log)
 
-    parts = SessionParts(
-        cfg=cfg, driver=driver, camera=camera, motion=motion, ensembler=ensembler, gripper_mapper=mapper,
-        gripper=gripper, worker=worker, estop_latch=latch, t_base_cam=t_base_cam, recorder=tap,
-        task_checker=sim_task_checker(zsession, sim) if sim else None, sim=sim, zenoh=zsession,
-    )
     duration = args.duration if args.duration is not None else (cfg.sim.episode_s if cfg.sim is not None else None)
     session = ControlSession(parts, duration_s=duration, status=StatusPrinter(enabled=not args.no_status))
 

@@ -19,18 +19,14 @@ from drivers.mujoco_inprocess import MujocoInProcessDriver
 from sim_mocks.scripted_expert import ScriptedPolicy
 from policy.transport.client import ZenohPolicyClient
 from policy.transport.server import PolicyServer
-from runtime.app import SessionParts, make_motion_controller
 from runtime.config import load_robot_config
 from runtime.config.schema import CameraConfig, MujocoDriver
 from runtime.contracts import JointState
-from runtime.ensemble.factory import build_ensembler
-from runtime.estop import EStopLatch
-from runtime.gripper import GripperCommander, GripperMapper
-from runtime.kinematics import ArmKinematics
+from runtime.gripper import GripperCommander
 from runtime.limits import RobotLimits
 from runtime.motion.frames import ActionFrame
-from runtime.policy_worker import PolicyWorker
 from runtime.session import ControlSession
+from runtime.stack import SessionParts, build_session_parts
 from runtime.zenoh_session import free_tcp_port, open_session
 from sim_mocks.sim_state import SimState
 from sim_mocks.tasks import TaskChecker
@@ -132,8 +128,6 @@ def build_harness(robot: str = "franka_sim", instruction: str = "put the red blo
     camera.start()
     closers.append(camera.close)
     t_base_cam = world.camera_pose_in_base() if cfg.policy.action_frame == "camera" else None
-    kin = ArmKinematics.from_model(cfg.robot.model)
-    motion = make_motion_controller(cfg, kin, t_base_cam)
 
     checker = TaskChecker(world, instruction)
 
@@ -150,19 +144,18 @@ def build_harness(robot: str = "franka_sim", instruction: str = "put the red blo
     h.start_server()
     client = ZenohPolicyClient(connect=[endpoint], timeout=cfg.policy.request_timeout_s)
     closers.append(client.close)
-    ensembler = build_ensembler(cfg.policy.ensemble, cfg.rates.policy_period_s)
-    worker = PolicyWorker(camera, client, ensembler, instruction, cfg.rates.policy_period_s, cfg.watchdog,
-                          request_timeout=cfg.policy.request_timeout_s, safety_log=motion.events)
-    gripper = GripperCommander(driver.gripper, lambda e: None)
-    closers.append(gripper.close)
 
     def task() -> tuple[bool, str]:
         st = checker.status()
         return st.success, st.detail
 
-    parts = SessionParts(cfg=cfg, driver=driver, camera=camera, motion=motion, ensembler=ensembler,
-                         gripper_mapper=GripperMapper(cfg.gripper), gripper=gripper, worker=worker,
-                         estop_latch=EStopLatch(), t_base_cam=t_base_cam, task_checker=task)
+    def make_gripper(d: MonotonicDriver) -> GripperCommander:
+        gripper = GripperCommander(d.gripper, lambda e: None)
+        closers.append(gripper.close)
+        return gripper
+
+    parts = build_session_parts(cfg, camera=camera, client=client, instruction=instruction, t_base_cam=t_base_cam,
+                                connect_driver=lambda: driver, make_gripper=make_gripper, task_checker=task)
     h.parts = parts
     h.session = ControlSession(parts, duration_s=duration_s)
     return h

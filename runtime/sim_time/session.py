@@ -177,14 +177,10 @@ class SimTimeRun:
 
     # ------------------------------------------------------------------------------------------------ build
     def build(self) -> "SimTimeRun":
-        from runtime.app import SessionParts, make_motion_controller, make_policy_client
+        from runtime.app import make_policy_client
         from policy.transport.client import InProcessPolicyClient
-        from runtime.ensemble.factory import build_ensembler
-        from runtime.gripper import GripperMapper
-        from runtime.estop import EStopLatch
-        from runtime.kinematics import ArmKinematics
         from runtime.motion.frames import ActionFrame
-        from runtime.policy_worker import PolicyWorker
+        from runtime.stack import build_session_parts
         from sim_mocks.tasks import TaskChecker, parse_instruction
         from sim_mocks.world import SimWorld
 
@@ -214,8 +210,6 @@ class SimTimeRun:
                                              on_frame=on_world_frame)
         self.closers.append(camera.close)
 
-        kin = ArmKinematics.from_model(cfg.robot.model, cfg.robot.tcp_frame)
-        motion = make_motion_controller(cfg, kin, self.t_base_cam)
         pol = cfg.policy
         if pol.source == "scripted":
             from sim_mocks.scripted_expert import ScriptedPolicy
@@ -241,25 +235,15 @@ class SimTimeRun:
         client.timeout = pol.request_timeout_s
         self.latency_s = latency
 
-        stats_block = None
-        if pol.ensemble.kind == "adaptive" and pol.ensemble.horizon_k is None:
-            from policy.transport.statistics_meta import statistics_block
-
-            stats_block = statistics_block(client.meta(), pol.unnorm_key or None)
-        ensembler = build_ensembler(pol.ensemble, cfg.rates.policy_period_s, stats_block)
-        on_frame = getattr(opts.recorder, "frame", None)  # the frames the policy consumed, as cogact-run --record
-        worker = PolicyWorker(camera.grab, client, ensembler, self.instruction, cfg.rates.policy_period_s, cfg.watchdog,
-                              request_timeout=pol.request_timeout_s, safety_log=motion.events, clock=clock,
-                              on_frame=None if on_frame is None else (lambda f: on_frame(f.t, f.seq, f.image)))
-
         def task() -> tuple[bool, str]:
             st = checker.status()
             return st.success, st.detail
 
-        self.parts = SessionParts(cfg=cfg, driver=driver, camera=camera, motion=motion, ensembler=ensembler,
-                                  gripper_mapper=GripperMapper(cfg.gripper), gripper=InlineGripper(driver.gripper),
-                                  worker=worker, estop_latch=EStopLatch(), t_base_cam=self.t_base_cam,
-                                  recorder=opts.recorder, task_checker=task)
+        # the frames the policy consumed go to the recorder, as with cogact-run --record (its chunks are not kept)
+        self.parts = build_session_parts(
+            cfg, camera=camera, frames=camera.grab, client=client, instruction=self.instruction, clock=clock,
+            t_base_cam=self.t_base_cam, make_taps=lambda _motion, _ensembler: opts.recorder, record_chunks=False,
+            connect_driver=lambda: driver, make_gripper=lambda d: InlineGripper(d.gripper), task_checker=task)
         self.session = ControlSession(self.parts, duration_s=opts.duration_s,
                                       status=StatusPrinter(enabled=opts.status), clock=clock)
         self._built = True

@@ -280,19 +280,17 @@ def _session_with_wizard(rig, procedure, lose_after=None):
     over the in-process driver on the wall clock: the parts cogact-calibrate builds, minus the processes."""
     from calibration.motion_link import calibration_config
     from calibration.session_agent import SessionMotion
-    from runtime.app import SessionParts, make_motion_controller
-    from runtime.estop import EStopLatch
     from runtime.gripper import gripper_channel
     from runtime.session import ControlSession
+    from runtime.stack import build_session_parts
 
     cfg, world, driver, cam, kin, _ = rig
     wall = _WallClockDriver(driver, lose_after)
     agent = SessionMotion(cfg.rates.control_hz, cfg.rates.policy_period_s)
     wiz = CalibrationWizard(cfg, None, cam, kin, None, WizardOptions(settle_s=0.1), say=lambda s: None, motion=agent)
     agent.procedure = lambda motion: procedure(wiz, motion)
-    parts = SessionParts(cfg=cfg, driver=wall, camera=cam, motion=make_motion_controller(calibration_config(cfg), kin, None),
-                         ensembler=None, gripper_mapper=None, gripper=gripper_channel(wall.gripper, lambda e: None),
-                         worker=None, estop_latch=EStopLatch(), t_base_cam=None, agent=agent)
+    parts = build_session_parts(cfg, camera=cam, agent=agent, motion_cfg=calibration_config(cfg),
+                                connect_driver=lambda: wall, make_gripper=lambda d: gripper_channel(d.gripper, lambda e: None))
     return ControlSession(parts), agent, wall
 
 
