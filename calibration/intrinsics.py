@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from calibration.board import BoardSpec
-from drivers.base import Camera, CameraIntrinsics
+from runtime.contracts.devices import Camera, CameraIntrinsics
 
 
 class IntrinsicsError(ValueError):

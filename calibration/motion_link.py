@@ -21,7 +21,7 @@ from typing import Protocol
 
 import numpy as np
 
-from drivers.base import Camera, RobotDriver
+from runtime.contracts.devices import Camera, RobotDriver
 from runtime.contracts import CameraFrame, JointState, SafetyEvent
 
 
@@ -102,7 +102,7 @@ def calibration_config(cfg):
 
 
 class DirectMotion:
-    """The runtime's motion stack (runtime/stack.py's make_motion_controller: target limits, IK, safety-filter QP,
+    """The runtime's motion stack (MotionController.from_config: target limits, IK, safety-filter QP,
     ruckig, final guard) ticked against `driver` at the control rate on `clock`."""
 
     def __init__(self, cfg, driver: RobotDriver, kinematics, clock: Clock | None = None,
@@ -115,10 +115,10 @@ class DirectMotion:
         self.policy_period = float(cfg.rates.policy_period_s)
 
     def begin(self, state: JointState) -> None:
-        from runtime.stack import make_motion_controller
+        from runtime.motion.controller import MotionController  # placo: the wizard's --manual path never needs it
 
-        self.controller = make_motion_controller(calibration_config(self.cfg), self.kin, None,
-                                                 control_hz=self.control_hz)
+        self.controller = MotionController.from_config(calibration_config(self.cfg), self.kin, None,
+                                                       control_hz=self.control_hz)
         self.controller.reset(state)
         self.dt = self.controller.dt
         self.policy_period = self.controller.policy_period

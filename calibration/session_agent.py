@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from calibration.motion_link import CalibrationAborted
-from drivers.base import Camera, DriverError
-from runtime.cli.exit_codes import ExitCode
+from runtime.contracts.devices import Camera, DriverError
+from runtime.contracts.exit_codes import ExitCode
 from runtime.contracts import CameraFrame, JointState, SafetyEvent
 
 FRAME_POLL_S = 0.01

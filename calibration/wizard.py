@@ -41,7 +41,7 @@ from calibration.reach import reachability_check
 from calibration.result_file import Calibration, CalibrationNotWritten, utc_now, write_calibration
 from calibration.solvers import HandEyeError, mount_poses, solve_all
 from calibration.transforms import make_T, pose_error, rotvec_of
-from drivers.base import Camera, CameraIntrinsics, RobotDriver
+from runtime.contracts.devices import Camera, CameraIntrinsics, RobotDriver
 from runtime.contracts import SafetyAction
 
 PROBE_POSES = 4

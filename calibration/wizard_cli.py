@@ -17,7 +17,7 @@ a ControlSession whose motion source is the wizard (calibration/session_agent.py
 the overrun brake, driver loss and the brake on stop are the session's. --manual commands nothing and only reads the
 arm.
 
-Exit codes (runtime/cli/exit_codes.py):
+Exit codes (runtime/contracts/exit_codes.py):
     0    calibration written
     1    calibration failed, or the link to the robot or camera was lost (the arm was braked or stopped by its
          controller); nothing written
@@ -39,7 +39,7 @@ from pathlib import Path
 
 from calibration.board import BoardError, BoardSpec, write_pdf, write_png
 from runtime.child_process import watch_lifeline
-from runtime.cli.exit_codes import ExitCode
+from runtime.contracts.exit_codes import ExitCode
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     if out is None:
         return _fail(f"{loaded.path}: calibration.file is empty: pass --out FILE", ExitCode.BAD_CONFIG)
 
-    from drivers.base import DriverError
+    from runtime.contracts.devices import DriverError
     from runtime.app import LaunchError
     from runtime.sim_launcher import SimLaunchError
 
@@ -207,7 +207,7 @@ def _still(driver) -> str:
     """The arm's measured joint speed after the session's stop (it ends only once the arm is still)."""
     import numpy as np
 
-    from drivers.base import DriverError
+    from runtime.contracts.devices import DriverError
 
     try:
         dq = np.asarray(driver.read_state().dq, float)
@@ -218,7 +218,7 @@ def _still(driver) -> str:
 
 def _report(outcome, agent, motion, driver) -> int:
     from calibration.wizard import WizardError
-    from drivers.base import DriverError
+    from runtime.contracts.devices import DriverError
 
     counts = motion.events.counts()
     _log(f"session ended: {outcome.reason} after {outcome.elapsed_s:.1f} s; control: {outcome.loop_summary}; "

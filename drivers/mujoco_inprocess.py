@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from drivers.base import ConnectionLost, DriverError, Gripper, GripperState, RobotDriver
+from runtime.contracts.devices import ConnectionLost, DriverError, Gripper, GripperState, RobotDriver
 from runtime.contracts import JointCommand, JointState
 
 

@@ -1,35 +1,18 @@
-"""What a policy is to the rest of the stack, and the pieces every CogACT-style policy shares.
+"""The pieces every CogACT-style policy shares: the chunk shape, the dataset statistics a policy unnormalizes with.
 
-`Policy` is the one protocol the policy server and the in-process client accept: the full 7B model
-(policy.vla.CogACT) and the small CPU backbone (policy.small_backbone.SmallPolicy) both satisfy it.
-
-    predict(image, instruction, unnorm_key=None) -> (actions (16, 7) unnormalized, normalized (16, 7))
-
-`image` is an H x W x 3 uint8 RGB array (or a PIL image); actions are in the policy's action frame
-(`action_frame`, or None when the robot YAML says which frame the checkpoint was trained in), rows are
-a_t .. a_{t+15}, columns [dx, dy, dz, droll, dpitch, dyaw, gripper], gripper binarized (1 open, 0 closed).
+The ``Policy`` protocol itself (what the policy server and the in-process client accept) is a contract of the whole
+stack: runtime/contracts/policy.py.
 """
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor
 
 CHUNK_SHAPE = (16, 7)
-
-
-@runtime_checkable
-class Policy(Protocol):
-    model_id: str
-    action_frame: str | None
-
-    @property
-    def unnorm_keys(self) -> tuple[str, ...]: ...
-
-    def predict(self, image: Any, instruction: str, unnorm_key: str | None = None) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 class UnknownUnnormKey(KeyError):

@@ -20,8 +20,8 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from drivers.base import DriverError, Gripper, RobotDriver
-from runtime.cli.exit_codes import ExitCode
+from runtime.contracts.devices import DriverError, Gripper, RobotDriver
+from runtime.contracts.exit_codes import ExitCode
 from runtime.config.load import ConfigError, LoadedConfig
 from runtime.config.schema import RobotConfig
 from runtime.estop import CanEStop, EStopLatch, KeyboardEStop, ZenohEStop

@@ -39,11 +39,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-from policy.transport.client import PolicyClient
-from runtime.clock import MONOTONIC, Clock
+from runtime.contracts.clock import Clock
 from runtime.config.schema import Watchdog
 from runtime.contracts import CameraFrame, Observation, SafetyLog
+from runtime.contracts.policy import PolicyClient
 from runtime.ensemble.base import Ensembler
+from runtime.monotonic_clock import MONOTONIC
 from runtime.motion.reactions import Verdict
 
 
@@ -110,7 +111,7 @@ class PolicyWorker:
         self.watchdog = watchdog or Watchdog()
         self.request_timeout = request_timeout
         self.safety_log = safety_log if safety_log is not None else SafetyLog()
-        # a runtime.clock.Clock also runs the thread's schedule (simulated time: runtime/sim_time); a bare callable
+        # a runtime.contracts.clock.Clock also runs the thread's schedule (simulated time: runtime/sim_time); a bare callable
         # only stamps the status, and the thread keeps the monotonic clock
         self._clock: Clock = clock if isinstance(clock, Clock) else MONOTONIC
         self.clock: Callable[[], float] = clock.now if isinstance(clock, Clock) else clock

@@ -33,11 +33,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.base import ConnectionLost, DriverError
-from runtime.cli.exit_codes import ExitCode
-from runtime.clock import MONOTONIC, Clock
+from runtime.contracts.devices import ConnectionLost, DriverError
+from runtime.contracts.exit_codes import ExitCode
+from runtime.contracts.clock import Clock
 from runtime.contracts import JointState, SafetyAction
 from runtime.estop import EStopLatch
+from runtime.monotonic_clock import MONOTONIC
 from runtime.motion.controller import Mode
 from runtime.motion.reactions import Verdict, carry_out, stronger
 from runtime.motion.realtime_setup import RealtimeSettings, enter_realtime, leave_realtime
@@ -80,7 +81,7 @@ class ControlSession:
     def __init__(self, parts, duration_s: float | None = None, status: StatusPrinter | None = None,
                  clock: Clock = MONOTONIC) -> None:
         self.p = parts
-        self.clock = clock  # runtime/clock.py: the monotonic clock, or simulated time (runtime/sim_time)
+        self.clock = clock  # a Clock (runtime/contracts/clock.py): the monotonic one, or simulated time (runtime/sim_time)
         self._now = clock.now
         self.cfg = parts.cfg
         self.duration_s = duration_s

@@ -26,20 +26,21 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from drivers.base import Camera, RobotDriver
-from policy.transport.client import PolicyClient
+from runtime.contracts.devices import Camera, RobotDriver
 from policy.transport.statistics_meta import statistics_block
-from runtime.clock import MONOTONIC, Clock
+from runtime.contracts.clock import Clock
 from runtime.config.schema import RobotConfig
 from runtime.contracts import CameraFrame, JointState
+from runtime.contracts.policy import PolicyClient
 from runtime.ensemble.base import Ensembler
 from runtime.ensemble.factory import build_ensembler
 from runtime.estop import EStopLatch
 from runtime.gripper import GripperMapper
+from runtime.monotonic_clock import MONOTONIC
 from runtime.policy_worker import PolicyWorker
 
 if TYPE_CHECKING:
-    from runtime.cli.exit_codes import ExitCode
+    from runtime.contracts.exit_codes import ExitCode
     from runtime.motion.controller import MotionController
     from runtime.sim_launcher import SimProcess
     from runtime.viewer.tap import SessionTap
@@ -108,23 +109,13 @@ class RecordingEnsembler:
         return getattr(self.inner, name)
 
 
-def make_motion_controller(cfg: RobotConfig, kinematics, t_base_cam: np.ndarray | None,
-                           control_hz: float | None = None) -> MotionController:
-    """The motion core with the YAML's tuning (motion: ik_every, filter_solver, self_collision, following error)."""
-    from runtime.motion.controller import MotionController  # placo + pinocchio: imported once a YAML has passed
-
-    m = cfg.motion
-    return MotionController(cfg, kinematics, t_base_cam, control_hz=control_hz, ik_every=m.ik_every,
-                            filter_solver=m.filter_solver, self_collision=m.self_collision,
-                            following_error_rad=m.following_error_rad)
-
-
 def motion_core(cfg: RobotConfig, t_base_cam: np.ndarray | None) -> MotionController:
     """The arm's kinematics (its URDF, the YAML's TCP frame) and the motion core with the YAML's ``motion:`` tuning."""
-    from runtime.kinematics import ArmKinematics  # pinocchio: imported once a YAML has passed
+    from runtime.kinematics import ArmKinematics  # pinocchio and placo: imported once a YAML has passed
+    from runtime.motion.controller import MotionController
 
     kin = ArmKinematics.from_model(cfg.robot.model, cfg.robot.tcp_frame)
-    return make_motion_controller(cfg, kin, t_base_cam)
+    return MotionController.from_config(cfg, kin, t_base_cam)
 
 
 def session_ensembler(cfg: RobotConfig, client: PolicyClient) -> Ensembler:

@@ -14,7 +14,7 @@ start pose), `mount_facing_camera` does it from a compiled model (any MJCF: our 
 sim_mocks/franka_sim/scene.py), `true_T_tcp_board` reads the ground truth back from the compiled model.
 `charuco_world` builds a SimWorld with the board (through SimWorld's `customize` hook); `eye_in_hand_world` instead
 puts a camera on the hand and the board on the table (truth: `true_T_tcp_cam`). `SimWorldCamera` is a
-drivers.base.Camera rendering either camera on demand, with optional Gaussian sensor noise.
+runtime.contracts.devices.Camera rendering either camera on demand, with optional Gaussian sensor noise.
 """
 
 from __future__ import annotations
@@ -243,7 +243,7 @@ def true_T_tcp_cam(world, name: str = WRIST_CAMERA) -> np.ndarray:
 
 
 class SimWorldCamera:
-    """A `drivers.base.Camera` over a SimWorld's fixed camera, rendering on demand, with optional sensor noise
+    """A `runtime.contracts.devices.Camera` over a SimWorld's fixed camera, rendering on demand, with optional sensor noise
     (Gaussian on every pixel and channel, sigma in grey levels) as a real sensor would add."""
 
     def __init__(self, world, noise_std: float = 0.0, seed: int = 0, serial: str | None = None,
@@ -273,7 +273,7 @@ class SimWorldCamera:
     def intrinsics(self):
         if self.camera is None:
             return self.world.camera_intrinsics()
-        from drivers.base import CameraIntrinsics
+        from runtime.contracts.devices import CameraIntrinsics
         from sim_mocks.scenes.camera import intrinsics_matrix
 
         w, h = self.world.camera.width, self.world.camera.height

@@ -27,7 +27,7 @@ from concurrent.futures import ThreadPoolExecutor  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from drivers.base import CameraIntrinsics  # noqa: E402
+from runtime.contracts.devices import CameraIntrinsics  # noqa: E402
 from runtime.robots.models import ARM_JOINT_NAMES, GRIPPER_JOINT_NAMES, arm_spec  # noqa: E402
 from sim_mocks.scenes.camera import MJ_TO_CV, camera_spec, intrinsics_matrix  # noqa: E402
 from sim_mocks.scenes.compose import build_scene, build_scene_xml, default_base_pose  # noqa: E402

@@ -5,7 +5,7 @@ import time
 
 import pytest
 
-from drivers.base import DriverError
+from runtime.contracts.devices import DriverError
 from drivers.cameras.factory import make_camera
 from runtime.config.schema import CameraConfig
 

@@ -5,7 +5,7 @@ import time
 
 import pytest
 
-from drivers.base import ConnectionLost
+from runtime.contracts.devices import ConnectionLost
 from drivers.can_gripper.driver import CanGripper
 from drivers.can_gripper.piper_protocol import (
     GripperControl,

@@ -14,7 +14,7 @@ from contextlib import ExitStack
 import pytest
 
 from runtime import child_process
-from runtime.cli.exit_codes import ExitCode
+from runtime.contracts.exit_codes import ExitCode
 from runtime.config import ConfigError, load_robot_config
 from runtime.config.load import parse_robot_config
 from runtime.config.load import shipped_robot_names

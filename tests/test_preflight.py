@@ -19,7 +19,7 @@ import yaml
 
 from runtime import child_process
 from runtime.cli import run as run_cli
-from runtime.cli.exit_codes import ExitCode
+from runtime.contracts.exit_codes import ExitCode
 from runtime.config.load import ROBOTS_DIR, load_robot_config
 from runtime.preflight import PreflightError, preflight
 

@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from drivers.base import DriverError
+from runtime.contracts.devices import DriverError
 from drivers.bench.loop import baseline_loop
 from runtime.config.schema import FrankyDriver
 from runtime.contracts import JointCommand

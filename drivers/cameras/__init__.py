@@ -1,1 +1,1 @@
-"""Camera adapters behind drivers.base.Camera. SDK-backed ones import their SDK lazily."""
+"""Camera adapters behind runtime.contracts.devices.Camera. SDK-backed ones import their SDK lazily."""

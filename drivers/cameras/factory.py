@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from drivers.base import Camera, CameraIntrinsics, DriverError
+from runtime.contracts.devices import Camera, CameraIntrinsics, DriverError
 from runtime.config.schema import CameraConfig
 
 

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from drivers.base import CameraIntrinsics
+from runtime.contracts.devices import CameraIntrinsics
 from drivers.cameras.threaded import ThreadedCamera
 
 

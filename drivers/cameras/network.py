@@ -15,7 +15,7 @@ from dataclasses import asdict
 import numpy as np
 import zenoh
 
-from drivers.base import Camera, CameraIntrinsics, DriverError
+from runtime.contracts.devices import Camera, CameraIntrinsics, DriverError
 from drivers.cameras.frame_codec import FrameDecodeError, decode_frame, encode_frame
 from runtime.contracts import CameraFrame
 

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from drivers.base import CameraIntrinsics, DriverError
+from runtime.contracts.devices import CameraIntrinsics, DriverError
 from drivers.cameras.sdk import import_sdk
 from drivers.cameras.threaded import ThreadedCamera
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-from drivers.base import DriverError
+from runtime.contracts.devices import DriverError
 
 _INSTALL_HINT = {
     "pyrealsense2": "pip install 'cogact-robot[realsense]' (Intel RealSense SDK 2 Python wrapper)",

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from drivers.base import Camera, DriverError
+from runtime.contracts.devices import Camera, DriverError
 from runtime.contracts import CameraFrame
 
 

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 
 import can
 
-from drivers.base import ConnectionLost, DriverError, Gripper, GripperState
+from runtime.contracts.devices import ConnectionLost, DriverError, Gripper, GripperState
 from drivers.can_gripper.piper_protocol import (
     CONTROL_ID,
     FEEDBACK_ID,

@@ -32,7 +32,7 @@ import numpy as np
 
 import franky
 
-from drivers.base import ConnectionLost, DriverError, RobotDriver
+from runtime.contracts.devices import ConnectionLost, DriverError, RobotDriver
 from drivers.franka.errors import (
     FrankaError,
     RecoveryBudget,

@@ -28,7 +28,7 @@ import time
 from collections import deque
 from collections.abc import Iterable, Sequence
 
-from drivers.base import ControllerError
+from runtime.contracts.devices import ControllerError
 
 #: franka::Errors in wire order (index = bit position in the robot state's error arrays); franky attribute names
 LIBFRANKA_ERRORS: tuple[str, ...] = (

@@ -11,7 +11,7 @@ libfranka's gripper calls block until the fingers stop (up to seconds), so comma
 `state()` ever waits for the gripper.
 
 `FrankaDriver.gripper` is a `FrankaHandGripper`: the driver's hand (opened by the driver's connect, closed by its
-close, as libfranka's gripper connection belongs with the robot's) as drivers/base.py's `Gripper`.
+close, as libfranka's gripper connection belongs with the robot's) as runtime/contracts/devices.py's `Gripper`.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from typing import Callable
 
 import franky
 
-from drivers.base import DriverError, Gripper, GripperState
+from runtime.contracts.devices import DriverError, Gripper, GripperState
 
 log = logging.getLogger(__name__)
 

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.base import ConnectionLost, DriverError, RobotDriver
+from runtime.contracts.devices import ConnectionLost, DriverError, RobotDriver
 from drivers.realman import commands as cmds
 from drivers.realman import wire
 from drivers.realman.errors import (

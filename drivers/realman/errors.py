@@ -8,7 +8,7 @@ the bits 0x1000..0x8000: a joint reporting exactly 0xF000 is decoded as frame lo
 
 from __future__ import annotations
 
-from drivers.base import ControllerError, DriverError
+from runtime.contracts.devices import ControllerError, DriverError
 
 #: system error codes -> stable machine names (vendor table; 0x0000 = normal)
 SYSTEM_ERRORS: dict[int, str] = {

@@ -1,6 +1,6 @@
 """The Inspire EG2-4C2 on the RM75-B's tool port, driven through the arm controller: `RealmanDriver.gripper`.
 
-A `Gripper` (drivers/base.py) over the arm driver's JSON/TCP link (vendor JSON protocol, drivers/realman/commands.py):
+A `Gripper` (runtime/contracts/devices.py) over the arm driver's JSON/TCP link (vendor JSON protocol, drivers/realman/commands.py):
 
 - `set_opening(opening)`: `set_gripper_position` at the opening's Inspire position (1..1000 of the stroke);
 - `set_opening(opening, force)`: a grasp: closing (opening < 0.5) is `set_gripper_pick` at the force's Inspire
@@ -19,7 +19,7 @@ from __future__ import annotations
 import time
 from typing import Callable
 
-from drivers.base import DriverError, Gripper, GripperState
+from runtime.contracts.devices import DriverError, Gripper, GripperState
 from drivers.realman import commands as cmds
 from drivers.realman.link import RealmanLink
 

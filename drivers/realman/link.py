@@ -18,7 +18,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 
-from drivers.base import ConnectionLost
+from runtime.contracts.devices import ConnectionLost
 from drivers.realman import wire
 from drivers.realman.commands import reply_keys, reply_key, reply_ok
 from drivers.realman.errors import CommandRejected, ReplyTimeout

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.base import DriverError
+from runtime.contracts.devices import DriverError
 from drivers.realman.commands import PushReport, parse_push
 from drivers.realman.errors import ProtocolError
 

@@ -2,7 +2,6 @@
 
 from policy.transport.client import (
     InProcessPolicyClient,
-    PolicyClient,
     ZenohPolicyClient,
     client_from_config,
     open_client_session,
@@ -13,7 +12,7 @@ from policy.transport.keys import infer_key, meta_key
 from policy.transport.server import PolicyServer
 
 __all__ = [
-    "InProcessPolicyClient", "PolicyClient", "PolicyError", "PolicyReplyError", "PolicyServer", "PolicyTimeout",
+    "InProcessPolicyClient", "PolicyError", "PolicyReplyError", "PolicyServer", "PolicyTimeout",
     "PolicyUnavailable", "ZenohPolicyClient", "client_from_config", "infer_key", "meta_key", "open_client_session",
     "tls_settings",
 ]

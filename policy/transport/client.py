@@ -22,7 +22,7 @@ import json
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import zenoh
@@ -37,21 +37,13 @@ from runtime.contracts import ACTION_DIM, CHUNK_LENGTH, ActionChunk, Observation
 from runtime.zenoh_session import session_config
 
 if TYPE_CHECKING:
-    from policy.cogact_policy import Policy
+    from runtime.contracts.policy import Policy
     from runtime.config.schema import PolicyConfig
 
 CHUNK_SHAPE = (CHUNK_LENGTH, ACTION_DIM)
 
 RETRY_INIT_MS = 100
 RETRY_MAX_MS = 500
-
-
-class PolicyClient(Protocol):
-    def infer(self, obs: Observation, timeout: float | None = None) -> ActionChunk: ...
-
-    def meta(self) -> dict[str, Any]: ...
-
-    def close(self) -> None: ...
 
 
 def _monotonic_ids() -> "itertools.count[int]":

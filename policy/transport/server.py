@@ -43,7 +43,7 @@ from policy.transport.wire import VERSION, Status, WireDecodeError, decode_reque
 from runtime.contracts import ACTION_DIM, CHUNK_LENGTH
 
 if TYPE_CHECKING:  # the model code (and torch) is imported only by whoever builds the policy
-    from policy.cogact_policy import Policy
+    from runtime.contracts.policy import Policy
 
 CHUNK_SHAPE = (CHUNK_LENGTH, ACTION_DIM)
 #: requests waiting for the model at most; one more is answered BUSY at once (its payload is not held)

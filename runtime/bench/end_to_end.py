@@ -27,7 +27,7 @@ import numpy as np
 
 def end_to_end_rows(args: argparse.Namespace) -> list:
     from runtime.bench.runtime_suite import Row
-    from runtime.cli.exit_codes import ExitCode
+    from runtime.contracts.exit_codes import ExitCode
     from sim_mocks.inprocess_session import build_harness
 
     h = build_harness("franka_sim", duration_s=args.e2e_seconds, camera_fps=args.camera_fps)

@@ -2,7 +2,7 @@
 
 Vendor gripper calls can block (Realman's gripper commands wait for the controller's reply; franky's gripper moves
 are blocking calls), so the control loop only posts the newest wanted opening here and a worker thread sends it to
-the `Gripper` (drivers/base.py: the CAN gripper, or the arm driver's own, `driver.gripper`).
+the `Gripper` (runtime/contracts/devices.py: the CAN gripper, or the arm driver's own, `driver.gripper`).
 Only the newest request matters: an older one that was not sent yet is replaced.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 from typing import Callable
 
-from drivers.base import Gripper
+from runtime.contracts.devices import Gripper
 
 
 class GripperCommander:

@@ -178,6 +178,16 @@ class MotionController:
         self._ready = False
         self._streaks: set[str] = set()
 
+    @classmethod
+    def from_config(cls, cfg, kinematics, t_base_cam: np.ndarray | None = None,
+                    control_hz: float | None = None) -> "MotionController":
+        """The motion core with the YAML's tuning (``motion:`` ik_every, filter_solver, self_collision,
+        following_error_rad)."""
+        m = cfg.motion
+        return cls(cfg, kinematics, t_base_cam, control_hz=control_hz, ik_every=m.ik_every,
+                   filter_solver=m.filter_solver, self_collision=m.self_collision,
+                   following_error_rad=m.following_error_rad)
+
     # ------------------------------------------------------------------------------------------------ verdicts
     def _log(self, v: Verdict, t: float | None = None) -> None:
         """The verdict's SafetyEvent (reaction and layer from the table) at t, by default the latest time seen."""

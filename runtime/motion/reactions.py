@@ -1,7 +1,7 @@
 """The reaction table: what the stack does about each problem any of its layers finds, in one place.
 
 A layer that finds a problem says *what* and *why* - a ``Verdict(kind, detail)`` - and nothing else; the table says
-what is done about it: the reaction, a ``SafetyAction`` (runtime/contracts.py; the scale is the one the SafetyLog
+what is done about it: the reaction, a ``SafetyAction`` (runtime/contracts/data.py; the scale is the one the SafetyLog
 records, mildest to strongest), and the layer the event is filed under. So a layer cannot pick its own reaction,
 and every event of a kind carries the same action (tests, recordings and summaries read them).
 

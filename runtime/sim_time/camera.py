@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from drivers.base import Camera, CameraIntrinsics, DriverError
+from runtime.contracts.devices import Camera, CameraIntrinsics, DriverError
 from policy.no_triton import keep_triton_out_of_this_process
 from runtime.contracts import CameraFrame
 from sim_mocks.sim_state import SimState

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import sys
 
-from runtime.cli.exit_codes import ExitCode
+from runtime.contracts.exit_codes import ExitCode
 
 
 def next_index(folder) -> int:

@@ -34,7 +34,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from runtime import child_process
-from runtime.cli.exit_codes import ExitCode
+from runtime.contracts.exit_codes import ExitCode
 from runtime.sim_time.episode_options import (add_episode_options, episode_option_error, report_faults,
                                               select_instructions)
 

@@ -63,7 +63,7 @@ def select_instructions(spec: str, scene: str) -> list[str]:
 
 
 # how a session may end without a fault: its task verdict (done / not done in time)
-VERDICT_CODES = (0, 4)  # runtime.cli.exit_codes.ExitCode.TASK_DONE, TASK_FAILED
+VERDICT_CODES = (0, 4)  # runtime.contracts.exit_codes.ExitCode.TASK_DONE, TASK_FAILED
 
 
 def report_faults(rows: list[dict]) -> int:

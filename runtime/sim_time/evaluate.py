@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 from runtime import child_process
-from runtime.cli.exit_codes import ExitCode
+from runtime.contracts.exit_codes import ExitCode
 from runtime.sim_time.episode_options import (add_episode_options, episode_option_error, report_faults,
                                               select_instructions)
 

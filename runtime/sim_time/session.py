@@ -29,7 +29,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from drivers.base import Gripper
+from runtime.contracts.devices import Gripper
 from drivers.mujoco_inprocess import MujocoInProcessDriver
 from runtime.config import load_robot_config
 from runtime.config.schema import CameraConfig, EnsembleConfig, MujocoDriver

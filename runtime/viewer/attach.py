@@ -6,7 +6,7 @@ from typing import Callable
 
 import numpy as np
 
-from runtime.clock import MONOTONIC
+from runtime.monotonic_clock import MONOTONIC
 from runtime.config.schema import RobotConfig
 from runtime.contracts import SafetyLog
 from runtime.viewer.queue import ViewerTap

@@ -30,7 +30,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from runtime.clock import MONOTONIC
+from runtime.monotonic_clock import MONOTONIC
 from runtime.contracts import ActionChunk, JointCommand, JointState, SafetyEvent, SafetyLog
 
 DRAIN_S = 0.05

@@ -1,6 +1,6 @@
 """The run as rerun entities, and where they go: a viewer (spawned here, or running at a URL) and/or an .rrd file.
 
-Timeline ``session_time``: seconds since the viewer started, on the runtime's monotonic clock (runtime/clock.py);
+Timeline ``session_time``: seconds since the viewer started, on the runtime's monotonic clock (runtime/monotonic_clock.py);
 each sample is stamped with its own time (a state with its measurement time, a chunk with the time it reached the
 runtime, a frame with its camera time, a SafetyEvent with the time it was raised).
 

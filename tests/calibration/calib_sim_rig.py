@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.base import RobotDriver
+from runtime.contracts.devices import RobotDriver
 from runtime.contracts import JointState
 
 

@@ -258,7 +258,7 @@ class _WallClockDriver:
     def read_state(self):
         import time
 
-        from drivers.base import ConnectionLost
+        from runtime.contracts.devices import ConnectionLost
         from runtime.contracts import JointState
 
         self.reads += 1
@@ -309,7 +309,7 @@ def _tilted_goal(kin, world, angle=0.15):
 def test_wizard_moves_the_arm_as_the_motion_source_of_a_control_session(rig):
     """The wizard's move_to runs in its own thread; the session's control loop (RealTimeLoop, e-stop latch, driver
     watchdog) applies its deltas; the session ends when the wizard is done, braked, with the driver's stop."""
-    from runtime.cli.exit_codes import ExitCode
+    from runtime.contracts.exit_codes import ExitCode
 
     r = rig("realman_table", "realman_sim", cfg_update=_no_overrun_brake)
     kin, world = r[4], r[1]
@@ -327,7 +327,7 @@ def test_an_estop_during_a_move_stops_the_arm_and_ends_the_calibration(rig):
     """The e-stop latch (what the zenoh key, the keys and CAN feed) stops the arm within a tick; the wizard's next wait
     raises CalibrationAborted, so nothing after it runs; the session ends with SAFETY_STOP."""
     from calibration.motion_link import CalibrationAborted
-    from runtime.cli.exit_codes import ExitCode
+    from runtime.contracts.exit_codes import ExitCode
     from runtime.motion.controller import Mode
 
     r = rig("realman_table", "realman_sim", cfg_update=_no_overrun_brake)
@@ -354,7 +354,7 @@ def test_an_estop_during_a_move_stops_the_arm_and_ends_the_calibration(rig):
 
 
 def test_a_lost_link_ends_the_session_and_aborts_the_wizard(rig):
-    from runtime.cli.exit_codes import ExitCode
+    from runtime.contracts.exit_codes import ExitCode
 
     r = rig("realman_table", "realman_sim", cfg_update=_no_overrun_brake)
     kin, world = r[4], r[1]

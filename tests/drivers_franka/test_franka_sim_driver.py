@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from drivers.base import ConnectionLost, DriverError, Gripper
+from runtime.contracts.devices import ConnectionLost, DriverError, Gripper
 from drivers.cameras.network import NetworkCamera
 from drivers.franka.driver import FrankaDriver
 from drivers.franka.errors import (

@@ -13,7 +13,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from drivers.base import ConnectionLost
+from runtime.contracts.devices import ConnectionLost
 from drivers.franka.driver import FrankaDriver
 from runtime.config.schema import FrankyDriver
 from runtime.vendor_limits import FR3

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from drivers.base import ConnectionLost, DriverError
+from runtime.contracts.devices import ConnectionLost, DriverError
 from drivers.realman.driver import RealmanDriver
 from drivers.realman.errors import RealmanError, ReplyTimeout
 from runtime import child_process

@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from drivers.base import DriverError, Gripper
+from runtime.contracts.devices import DriverError, Gripper
 from drivers.realman import commands as cmds
 from drivers.realman.errors import RealmanError, UnsafeCommand
 from runtime.contracts import JointCommand

@@ -12,7 +12,7 @@ import threading
 import numpy as np
 import pytest
 
-from drivers.base import ConnectionLost, DriverError, Gripper, GripperState
+from runtime.contracts.devices import ConnectionLost, DriverError, Gripper, GripperState
 from drivers.mujoco_inprocess import MujocoInProcessDriver
 from drivers.realman.driver import RealmanDriver
 from runtime.config.schema import RealmanDriver as RealmanDriverConfig

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import torch
 
-from policy.cogact_policy import Policy
+from runtime.contracts.policy import Policy
 from policy.vla.checkpoint import load_cogact, save_checkpoint_dir
 
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from policy.cogact_policy import Policy, UnknownUnnormKey
+from policy.cogact_policy import UnknownUnnormKey
+from runtime.contracts.policy import Policy
 from policy.small_backbone import (
     SmallPolicyConfig,
     build_small_policy,

@@ -8,7 +8,7 @@ import time
 import pytest
 
 from policy.transport.keys import infer_key
-from runtime.cli.exit_codes import ExitCode
+from runtime.contracts.exit_codes import ExitCode
 from runtime.motion.controller import Mode
 from sim_mocks.inprocess_session import build_harness
 from tests.waiting import wait_until

@@ -9,7 +9,8 @@ import time
 
 import pytest
 
-from runtime.clock import MONOTONIC, Clock, MonotonicClock
+from runtime.contracts.clock import Clock
+from runtime.monotonic_clock import MONOTONIC, MonotonicClock
 from runtime.motion.rt_loop import RealTimeLoop
 from runtime.sim_time.clock import SimClock
 from runtime.sim_time.loop import LockstepLoop

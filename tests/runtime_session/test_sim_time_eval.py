@@ -10,7 +10,7 @@ import json
 import pytest
 
 from runtime.app import LaunchError
-from runtime.cli.exit_codes import ExitCode
+from runtime.contracts.exit_codes import ExitCode
 from runtime.sim_time.eval_report import ALL, format_table, tabulate, wilson_interval
 from runtime.sim_time.evaluate import main, parse_ensembles, parse_seeds
 from runtime.sim_time.session import SimTimeOptions, SimTimeRun

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from runtime.cli.exit_codes import ExitCode
+from runtime.contracts.exit_codes import ExitCode
 from runtime.limits import RobotLimits
 from runtime.policy_worker import PolicyState
 from runtime.sim_time.session import SimTimeOptions, SimTimeRun

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.contracts import CameraFrame, JointCommand, JointState
+from runtime.contracts.data import CameraFrame, JointCommand, JointState
 
 
 class DriverError(RuntimeError):
