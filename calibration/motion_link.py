@@ -21,8 +21,8 @@ from typing import Protocol
 
 import numpy as np
 
-from runtime.contracts.devices import Camera, RobotDriver
 from runtime.contracts import CameraFrame, JointState, SafetyEvent
+from runtime.contracts.devices import Camera, RobotDriver
 
 
 class CalibrationAborted(RuntimeError):

@@ -30,9 +30,10 @@ from typing import Any
 import numpy as np
 
 from calibration.motion_link import CalibrationAborted
+from calibration.wizard import WizardError
+from runtime.contracts import CameraFrame, JointState, SafetyEvent
 from runtime.contracts.devices import Camera, DriverError
 from runtime.contracts.exit_codes import ExitCode
-from runtime.contracts import CameraFrame, JointState, SafetyEvent
 
 FRAME_POLL_S = 0.01
 WIZARD_NICE = 10
@@ -120,8 +121,6 @@ class SessionMotion:
             return self._aborted
 
     def _run(self) -> None:
-        from calibration.wizard import WizardError
-
         _lower_priority()
         try:
             self.result = self.procedure(self)

@@ -41,8 +41,8 @@ from calibration.reach import reachability_check
 from calibration.result_file import Calibration, CalibrationNotWritten, utc_now, write_calibration
 from calibration.solvers import HandEyeError, mount_poses, solve_all
 from calibration.transforms import make_T, pose_error, rotvec_of
-from runtime.contracts.devices import Camera, CameraIntrinsics, RobotDriver
 from runtime.contracts import SafetyAction
+from runtime.contracts.devices import Camera, CameraIntrinsics, RobotDriver
 
 PROBE_POSES = 4
 PROBE_TILT_DEG = 12.0
@@ -170,7 +170,7 @@ class CalibrationWizard:
 
     def _recover(self) -> None:
         """After a refusal: let a brake finish (the controller re-anchors at the stopped pose)."""
-        from runtime.motion.controller import Mode
+        from runtime.motion.controller import Mode  # placo: --manual never loads the motion core
 
         m = self.motion
         t0 = m.now()

@@ -25,8 +25,8 @@ from typing import Callable
 
 import numpy as np
 
-from runtime.contracts.devices import ConnectionLost, DriverError, Gripper, GripperState, RobotDriver
 from runtime.contracts import JointCommand, JointState
+from runtime.contracts.devices import ConnectionLost, DriverError, Gripper, GripperState, RobotDriver
 
 
 class MujocoGripper(Gripper):
@@ -81,7 +81,7 @@ class MujocoInProcessDriver(RobotDriver):
 
     @classmethod
     def for_scene(cls, scene: str, seed: int = 0, **kw) -> "MujocoInProcessDriver":
-        from sim_mocks.world import SimWorld
+        from sim_mocks.world import SimWorld  # MuJoCo scenes: only when it builds its own world
 
         return cls(SimWorld(scene, seed), **kw)
 

@@ -111,7 +111,7 @@ class ChunkPredictor:
         `normalized` is what the reference returns: the sampler's output with the gripper binarized at 0.5 and
         everything clipped to [-1, 1] (the raw sample is `sample_actions(...)`).
         """
-        from policy.normalization import unnormalize_actions
+        from policy.normalization import unnormalize_actions  # policy.normalization imports this module
 
         key = self.resolve_unnorm_key(unnorm_key)
         cognition = self.cognition(images, instructions)

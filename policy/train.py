@@ -45,10 +45,12 @@ from torch import nn
 
 from policy.action_model import ActionModel
 from policy.cpu_precision import PRECISIONS, resolve_precision, training_context
+from policy.distributed.launch import launched_by_torchrun
 from policy.episodes import Episode, list_episodes, load_episode, load_episodes
-from policy.random_shift import random_shift
 from policy.frame_cache import FrameCache, default_cache_file, pixels_to_input
 from policy.normalization import chunk_at, load_statistics, normalize, select_statistics
+from policy.random_shift import random_shift
+from policy.small_backbone import SmallPolicy, hash_words, save_small_policy
 from policy.statistics import dataset_statistics, ensemble_window, motion_std, write_statistics
 
 log = logging.getLogger(__name__)
@@ -112,8 +114,6 @@ class TrainConfig:
 
     def uses_engine(self) -> bool:
         """Whether policy.distributed's engine runs this config (else the single-process loop)."""
-        from policy.distributed.launch import launched_by_torchrun
-
         return (self.strategy is not None or self.grad_accum != 1 or self.resume is not None
                 or self.checkpoint_every > 0 or self.lora_rank > 0 or self.freeze is not None
                 or launched_by_torchrun())
@@ -245,10 +245,9 @@ def _save_action_model(model: ActionModel, path: Path) -> Path:
 def _save_full_model(vla: Any, directory: Path, weights_dtype: str = "float32") -> Path:
     """The whole model in its own loadable format: the released layout for CogACT, one file for SmallPolicy."""
     if hasattr(vla, "vision_backbone") and hasattr(vla, "llm_backbone"):
-        from policy.vla.checkpoint import save_checkpoint_dir
+        from policy.vla.checkpoint import save_checkpoint_dir  # the 7B model's code: only for a CogACT
 
         return save_checkpoint_dir(vla, directory, statistics=vla.statistics)
-    from policy.small_backbone import SmallPolicy, save_small_policy
 
     if isinstance(vla, SmallPolicy):
         return save_small_policy(vla, directory / "small_policy.pt", weights_dtype)
@@ -258,7 +257,6 @@ def _save_full_model(vla: Any, directory: Path, weights_dtype: str = "float32") 
 def _is_small_policy(vla: Any) -> bool:
     if vla is None:
         return False
-    from policy.small_backbone import SmallPolicy
 
     return isinstance(vla, SmallPolicy)
 
@@ -308,8 +306,6 @@ def _small_policy_cognition(episodes: list[Episode], vla: Any, cache: FrameCache
                             device: torch.device, shift_px: int = 0, rng: np.random.Generator | None = None,
                             ) -> Callable[[np.ndarray, list[tuple[int, int]]], torch.Tensor]:
     """Cognition of SmallPolicy from the frame cache: no PIL, no per-image work in the step."""
-    from policy.small_backbone import hash_words
-
     cfg = vla.config
     words = [hash_words(ep.instruction, cfg.text_buckets, cfg.max_words) for ep in episodes]
 
@@ -442,7 +438,7 @@ class TrainingRun:
 
     def finish(self) -> TrainResult:
         """Write the final checkpoint, config.json, the loss curve (PNG + CSV) and, with a model, the model."""
-        from policy.loss_curve import write_loss_csv, write_loss_curve
+        from policy.loss_curve import write_loss_csv, write_loss_curve  # matplotlib: only when a curve is drawn
 
         config, model, vla, out, key, stats = self.config, self.model, self.vla, self.out, self.key, self.stats
         losses = self.losses
@@ -500,7 +496,7 @@ def write_intermediate(run: "TrainingRun", vla: Any, action_model: ActionModel, 
 
 def _write_loss_so_far(run: "TrainingRun", step: int) -> None:
     """The loss curve and CSV up to `step`, beside the run (finish() overwrites them with the whole run's)."""
-    from policy.loss_curve import write_loss_csv, write_loss_curve
+    from policy.loss_curve import write_loss_csv, write_loss_curve  # matplotlib: only when a curve is drawn
 
     write_loss_curve(run.losses, run.out / "loss_curve.png",
                      f"{run.model.model_type}, batch {run.config.batch_size}, {run.precision}, {step} steps so far")
@@ -533,7 +529,7 @@ def train(
     Under torchrun, or with any of strategy / grad_accum / resume / checkpoint_every / lora_rank / freeze set,
     policy.distributed.engine runs it (TrainConfig.uses_engine)."""
     if config.uses_engine():
-        from policy.distributed.engine import train_distributed
+        from policy.distributed.engine import train_distributed  # the engine imports this module
 
         return train_distributed(config, vla, on_step)
     run = TrainingRun(config, vla)

@@ -20,10 +20,10 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from runtime.contracts.devices import DriverError, Gripper, RobotDriver
-from runtime.contracts.exit_codes import ExitCode
 from runtime.config.load import ConfigError, LoadedConfig
 from runtime.config.schema import RobotConfig
+from runtime.contracts.devices import DriverError, Gripper, RobotDriver
+from runtime.contracts.exit_codes import ExitCode
 from runtime.estop import CanEStop, EStopLatch, KeyboardEStop, ZenohEStop
 from runtime.gripper import gripper_channel
 from runtime.session import ControlSession, format_summary

@@ -43,8 +43,8 @@ def estop_config_with_listen(estop_cfg: Any, listen: Sequence[str] | None) -> An
 def open_estop_endpoint(estop_cfg: Any, resolve: Callable[[str], Any] | None, latch: EStopLatch, stack: ExitStack,
                         log: Callable[[str], None]) -> ZenohEStop:
     """Open the e-stop session on estop_cfg.listen with its subscriber; both are closed by `stack`."""
-    from policy.transport.client import tls_settings
-    from runtime.zenoh_session import open_session
+    from policy.transport.client import tls_settings  # zenoh: only when an e-stop endpoint opens
+    from runtime.zenoh_session import open_session  # zenoh: only when an e-stop endpoint opens
 
     listen = list(estop_cfg.listen)
     if not estop_cfg.zenoh_key or not listen:

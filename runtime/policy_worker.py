@@ -39,9 +39,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-from runtime.contracts.clock import Clock
 from runtime.config.schema import Watchdog
 from runtime.contracts import CameraFrame, Observation, SafetyLog
+from runtime.contracts.clock import Clock
 from runtime.contracts.policy import PolicyClient
 from runtime.ensemble.base import Ensembler
 from runtime.monotonic_clock import MONOTONIC

@@ -172,7 +172,7 @@ class EpisodeRecorder:
         self.training_format = training_format
         self._lerobot = None  # policy/lerobot_format/live.py LiveEpisode, fed by the writer thread
         if self.training_format != "npz":
-            from policy.lerobot_format.live import LiveEpisode
+            from policy.lerobot_format.live import LiveEpisode  # pyarrow and video: only for the LeRobot format
 
             try:
                 self._lerobot = LiveEpisode(self.folder, instruction, self.meta, dof)

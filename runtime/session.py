@@ -33,10 +33,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from runtime.contracts import JointState, SafetyAction
+from runtime.contracts.clock import Clock
 from runtime.contracts.devices import ConnectionLost, DriverError
 from runtime.contracts.exit_codes import ExitCode
-from runtime.contracts.clock import Clock
-from runtime.contracts import JointState, SafetyAction
 from runtime.estop import EStopLatch
 from runtime.monotonic_clock import MONOTONIC
 from runtime.motion.controller import Mode

@@ -26,11 +26,11 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from runtime.contracts.devices import Camera, RobotDriver
 from policy.transport.statistics_meta import statistics_block
-from runtime.contracts.clock import Clock
 from runtime.config.schema import RobotConfig
 from runtime.contracts import CameraFrame, JointState
+from runtime.contracts.clock import Clock
+from runtime.contracts.devices import Camera, RobotDriver
 from runtime.contracts.policy import PolicyClient
 from runtime.ensemble.base import Ensembler
 from runtime.ensemble.factory import build_ensembler

@@ -32,9 +32,15 @@ import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from calibration.board import BoardSpec, board_image
+from calibration.board import BoardError, BoardSpec, board_image
 from calibration.transforms import inv_T, make_T
+from runtime.contracts import CameraFrame
+from runtime.contracts.devices import CameraIntrinsics
+from sim_mocks.scenes.camera import MJ_TO_CV, intrinsics_matrix
+from sim_mocks.scenes.compose import default_base_pose
 from sim_mocks.scenes.frames import fmt, pos_quat_attrs
+from sim_mocks.scenes.registry import scene_spec
+from sim_mocks.world import SimWorld
 
 BOARD_BODY = "charuco_board"
 THICKNESS_M = 0.004
@@ -117,8 +123,6 @@ def mount_facing_camera(model: mujoco.MjModel, data: mujoco.MjData, spec: BoardS
 
 def camera_pose(model: mujoco.MjModel, data: mujoco.MjData, camera: str) -> np.ndarray:
     """T_world_camera of a MuJoCo camera in OpenCV axes (x right, y down, z forward; needs mj_camlight)."""
-    from sim_mocks.scenes.camera import MJ_TO_CV
-
     i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
     if i < 0:
         raise KeyError(f"no camera {camera!r}")
@@ -131,8 +135,6 @@ def board_argument(text: str) -> BoardSpec:
     import argparse
     import dataclasses
     import json
-
-    from calibration.board import BoardError
 
     try:
         d = json.loads(text)
@@ -187,8 +189,6 @@ def board_mount_for_world(world, spec: BoardSpec, q: np.ndarray | None = None, s
 
 def charuco_world(scene_name: str, spec: BoardSpec, seed: int = 0, T_hand_board: np.ndarray | None = None):
     """A SimWorld of `scene_name` with the board on the hand (default mount: facing the camera at home)."""
-    from sim_mocks.world import SimWorld
-
     if T_hand_board is None:
         plain = SimWorld(scene_name, seed)
         T_hand_board = board_mount_for_world(plain, spec)
@@ -203,8 +203,6 @@ WRIST_CAMERA = "wrist_cam"
 def add_wrist_camera(root: ET.Element, T_hand_cam: np.ndarray, fovy_deg: float = 60.0,
                      name: str = WRIST_CAMERA) -> None:
     """A camera rigid on the `hand` body; T_hand_cam in OpenCV axes (z forward), converted to MuJoCo's (-z)."""
-    from sim_mocks.scenes.camera import MJ_TO_CV
-
     hand = root.find(".//body[@name='hand']")
     if hand is None:
         raise ValueError("no body named 'hand' to mount the wrist camera on")
@@ -217,10 +215,6 @@ def eye_in_hand_world(scene_name: str, spec: BoardSpec, T_hand_cam: np.ndarray, 
                       seed: int = 0, fovy_deg: float = 60.0):
     """A SimWorld with a wrist camera on the hand and the board lying face up on the table (board z down) with its
     centre at `board_centre_base`. Truth: `true_T_tcp_cam(world)`; the board pose is `true_T_world_board`."""
-    from sim_mocks.scenes.compose import default_base_pose
-    from sim_mocks.scenes.registry import scene_spec
-    from sim_mocks.world import SimWorld
-
     T_world_base = default_base_pose(scene_spec(scene_name))
     flip = np.diag([1.0, -1.0, -1.0])  # board x along base x, y along -y, z down into the table
     c = np.asarray(board_centre_base, float)
@@ -261,8 +255,6 @@ class SimWorldCamera:
         pass
 
     def read(self, timeout: float = 1.0):
-        from runtime.contracts import CameraFrame
-
         img = self.world.render(camera=self.camera)
         if self.noise_std > 0:
             noisy = img.astype(np.float32) + self.rng.normal(0.0, self.noise_std, img.shape).astype(np.float32)
@@ -273,8 +265,6 @@ class SimWorldCamera:
     def intrinsics(self):
         if self.camera is None:
             return self.world.camera_intrinsics()
-        from runtime.contracts.devices import CameraIntrinsics
-        from sim_mocks.scenes.camera import intrinsics_matrix
 
         w, h = self.world.camera.width, self.world.camera.height
         fx, fy, cx, cy = intrinsics_matrix(self.fovy_deg, w, h)

@@ -51,6 +51,8 @@ from typing import Any
 
 import numpy as np
 
+from calibration.for_robot import load_t_base_cam
+from runtime.config.load import load_robot_config
 from runtime.contracts import ACTION_DIM, CHUNK_LENGTH
 from runtime.motion.frames import ActionFrame, matrix_to_rotvec, rotvec_to_matrix
 from sim_mocks.scenes.objects import BASKET_HEIGHT, BLOCK_SIZE, CUP_HEIGHT, CUP_TOP_RADIUS, CUP_WALL, PLATE_THICKNESS
@@ -478,9 +480,6 @@ def default_sim_state_key(camera_key: str) -> str:
 def scripted_policy_for_robot(robot: str, session: Any, sim_state_key: str | None = None) -> ScriptedPolicy:
     """The scripted source for a sim robot YAML: its action frame, rotation convention, T_base_cam and period.
     Raises HandEyeSetupError (a ValueError) when the YAML's calibration cannot serve its action frame."""
-    from calibration.for_robot import load_t_base_cam
-    from runtime.config.load import load_robot_config
-
     loaded = load_robot_config(robot)
     cfg = loaded.config
     # the age and camera-serial warnings are for a real rig; a sim camera has no serial

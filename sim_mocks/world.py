@@ -29,9 +29,9 @@ import numpy as np  # noqa: E402
 
 from runtime.contracts.devices import CameraIntrinsics  # noqa: E402
 from runtime.robots.models import ARM_JOINT_NAMES, GRIPPER_JOINT_NAMES, arm_spec  # noqa: E402
+from sim_mocks.scene_state import MjSceneState  # noqa: E402
 from sim_mocks.scenes.camera import MJ_TO_CV, camera_spec, intrinsics_matrix  # noqa: E402
 from sim_mocks.scenes.compose import build_scene, build_scene_xml, default_base_pose  # noqa: E402
-from sim_mocks.scene_state import MjSceneState  # noqa: E402
 from sim_mocks.scenes.objects import sample_layout  # noqa: E402
 from sim_mocks.scenes.registry import scene_spec  # noqa: E402
 

@@ -5,9 +5,9 @@ import time
 
 import pytest
 
-from runtime.contracts.devices import DriverError
 from drivers.cameras.factory import make_camera
 from runtime.config.schema import CameraConfig
+from runtime.contracts.devices import DriverError
 
 
 @pytest.mark.parametrize(

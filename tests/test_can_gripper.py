@@ -5,8 +5,8 @@ import time
 
 import pytest
 
-from runtime.contracts.devices import ConnectionLost
 from drivers.can_gripper.driver import CanGripper
+from runtime.contracts.devices import ConnectionLost
 from drivers.can_gripper.piper_protocol import (
     GripperControl,
     GripperFeedback,

@@ -14,11 +14,11 @@ from contextlib import ExitStack
 import pytest
 
 from runtime import child_process
-from runtime.contracts.exit_codes import ExitCode
 from runtime.config import ConfigError, load_robot_config
 from runtime.config.load import parse_robot_config
 from runtime.config.load import shipped_robot_names
 from runtime.config.schema import EStop, TlsConfig
+from runtime.contracts.exit_codes import ExitCode
 from runtime.endpoint_access import is_local_endpoint
 from runtime.estop import EStopLatch
 from runtime.estop_session import EStopEndpointError, estop_config_with_listen, open_estop_endpoint

@@ -28,6 +28,10 @@ APP_LAYER = {
     "drivers/bench/": "benchmarks",
     "policy/bench/": "benchmarks",
     "calibration/wizard_cli.py": "cogact-calibrate",
+    "calibration/bench.py": "a benchmark",
+    "policy/serve_cli.py": "cogact-serve: starts a policy server",
+    "policy/train_cli.py": "cogact-train",
+    "sim_mocks/bench.py": "a benchmark",
     "sim_mocks/inprocess_session.py": "the in-process harness of the tests and benchmarks",
 }
 
@@ -93,3 +97,36 @@ def test_the_contracts_have_one_home():
     """The modules the contracts moved out of are gone (no second copy, no re-exporting shim)."""
     for old in ("drivers/base.py", "runtime/contracts.py", "runtime/clock.py", "runtime/cli/exit_codes.py"):
         assert not (ROOT / old).exists(), old
+
+
+def _type_checking_nodes(tree: ast.AST) -> set[int]:
+    out: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            out |= {id(sub) for sub in ast.walk(node)}
+    return out
+
+
+def test_a_local_import_in_a_part_says_why():
+    """A part imports the project at the top of the file, where its dependencies show; an import inside a function
+    (outside ``if TYPE_CHECKING:``) is there for a reason - a heavy or optional dependency, an import cycle - and
+    says so in a comment on its line or the line above. (The application layer imports lazily to start fast.)"""
+    bad = []
+    for path in _sources():
+        if _is_app(path):
+            continue
+        src = (ROOT / path).read_text()
+        lines = src.splitlines()
+        tree = ast.parse(src, path)
+        skip = _type_checking_nodes(tree)
+        for node in ast.walk(tree):
+            if not isinstance(node, (ast.Import, ast.ImportFrom)) or node.col_offset == 0 or id(node) in skip:
+                continue
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
+            if not any(n.split(".")[0] in PACKAGES for n in names):
+                continue
+            here = "\n".join(lines[node.lineno - 1:node.end_lineno])
+            above = lines[node.lineno - 2].strip() if node.lineno >= 2 else ""
+            if "#" not in here and not above.startswith("#"):
+                bad.append(f"{path}:{node.lineno}: {lines[node.lineno - 1].strip()}")
+    assert not bad, "local imports without their reason:\n" + "\n".join(bad)

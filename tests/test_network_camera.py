@@ -5,9 +5,9 @@ import time
 import numpy as np
 import pytest
 
-from runtime.contracts.devices import CameraIntrinsics, DriverError
 from drivers.cameras.frame_codec import FrameDecodeError, decode_frame, encode_frame
 from drivers.cameras.network import FramePublisher, NetworkCamera
+from runtime.contracts.devices import CameraIntrinsics, DriverError
 from runtime.zenoh_session import free_tcp_port, open_session
 
 

@@ -19,8 +19,8 @@ import yaml
 
 from runtime import child_process
 from runtime.cli import run as run_cli
-from runtime.contracts.exit_codes import ExitCode
 from runtime.config.load import ROBOTS_DIR, load_robot_config
+from runtime.contracts.exit_codes import ExitCode
 from runtime.preflight import PreflightError, preflight
 
 REPO = Path(__file__).resolve().parents[1]

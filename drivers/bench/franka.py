@@ -28,10 +28,10 @@ import time
 
 import numpy as np
 
-from runtime.contracts.devices import DriverError
 from drivers.bench.loop import baseline_loop
 from runtime.config.schema import FrankyDriver
 from runtime.contracts import JointCommand
+from runtime.contracts.devices import DriverError
 from runtime.vendor_limits import FR3
 
 SINE_JOINTS = (0, 3)

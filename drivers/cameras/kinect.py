@@ -7,9 +7,9 @@ import time
 
 import numpy as np
 
-from runtime.contracts.devices import CameraIntrinsics, DriverError
 from drivers.cameras.sdk import import_sdk
 from drivers.cameras.threaded import ThreadedCamera
+from runtime.contracts.devices import CameraIntrinsics, DriverError
 
 _RESOLUTIONS = {720: "RES_720P", 1080: "RES_1080P", 1440: "RES_1440P", 1536: "RES_1536P", 2160: "RES_2160P", 3072: "RES_3072P"}
 

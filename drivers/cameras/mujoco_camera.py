@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
-from runtime.contracts.devices import CameraIntrinsics
 from drivers.cameras.threaded import ThreadedCamera
+from runtime.contracts.devices import CameraIntrinsics
 
 
 class MujocoCamera(ThreadedCamera):

@@ -15,9 +15,9 @@ from dataclasses import asdict
 import numpy as np
 import zenoh
 
-from runtime.contracts.devices import Camera, CameraIntrinsics, DriverError
 from drivers.cameras.frame_codec import FrameDecodeError, decode_frame, encode_frame
 from runtime.contracts import CameraFrame
+from runtime.contracts.devices import Camera, CameraIntrinsics, DriverError
 
 
 class FramePublisher:

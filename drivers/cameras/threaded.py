@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 
-from runtime.contracts.devices import Camera, DriverError
 from runtime.contracts import CameraFrame
+from runtime.contracts.devices import Camera, DriverError
 
 
 class ThreadedCamera(Camera):

@@ -8,9 +8,9 @@ import time
 
 import numpy as np
 
-from runtime.contracts.devices import CameraIntrinsics, DriverError
 from drivers.cameras.sdk import import_sdk
 from drivers.cameras.threaded import ThreadedCamera
+from runtime.contracts.devices import CameraIntrinsics, DriverError
 
 
 class UvcCamera(ThreadedCamera):

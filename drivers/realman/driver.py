@@ -36,9 +36,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.contracts.devices import ConnectionLost, DriverError, RobotDriver
 from drivers.realman import commands as cmds
 from drivers.realman import wire
+from runtime.contracts.devices import ConnectionLost, DriverError, RobotDriver
 from drivers.realman.errors import (
     JOINT_STEP_WARNING,
     JointFault,

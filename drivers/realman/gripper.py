@@ -19,9 +19,9 @@ from __future__ import annotations
 import time
 from typing import Callable
 
-from runtime.contracts.devices import DriverError, Gripper, GripperState
 from drivers.realman import commands as cmds
 from drivers.realman.link import RealmanLink
+from runtime.contracts.devices import DriverError, Gripper, GripperState
 
 GRIPPER_SPEED = 500  # Inspire speed setting 1..1000 used for moves and grasps
 

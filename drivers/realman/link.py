@@ -18,10 +18,10 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 
-from runtime.contracts.devices import ConnectionLost
 from drivers.realman import wire
 from drivers.realman.commands import reply_keys, reply_key, reply_ok
 from drivers.realman.errors import CommandRejected, ReplyTimeout
+from runtime.contracts.devices import ConnectionLost
 
 
 @dataclass

@@ -29,9 +29,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from runtime.contracts.devices import DriverError
 from drivers.realman.commands import PushReport, parse_push
 from drivers.realman.errors import ProtocolError
+from runtime.contracts.devices import DriverError
 
 #: how much later than their gap two pushes may be stamped (a receiver thread that was not scheduled reads a burst)
 PLAUSIBLE_SLACK_S = 0.05

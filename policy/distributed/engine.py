@@ -45,8 +45,8 @@ from torch import nn
 
 from policy.cpu_precision import training_context
 from policy.distributed import launch, resume, wrap
-from policy.distributed.launch import RankFailure
 from policy.distributed.activation_checkpointing import checkpoint_layers, decoder_layers
+from policy.distributed.launch import RankFailure
 from policy.distributed.lora import apply_lora, lora_scales, merge_lora_state_dict
 from policy.distributed.sampler import GlobalBatchSampler, micro_seed
 from policy.statistics import ensemble_window, motion_std
@@ -299,7 +299,7 @@ class DistributedRun(TrainingRun):
 
 def _rebuild_cogact(template, state: dict[str, torch.Tensor]):
     """A plain (unwrapped, unsharded) CogACT like `template` with the weights `state` (strict)."""
-    from policy.vla.model import CogACT
+    from policy.vla.model import CogACT  # the 7B model's code: only for a CogACT
 
     with torch.device("meta"):
         model = CogACT(template.arch, statistics=template.statistics, model_id=template.model_id,

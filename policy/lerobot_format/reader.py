@@ -159,7 +159,7 @@ class LeRobotReader:
         return EpisodeData(index, actions, instruction, shape, frames, meta)
 
     def _video_frames(self, ep: dict[str, Any], key: str, timestamps: np.ndarray) -> Iterator[np.ndarray]:
-        from policy.lerobot_format.video import frames_at
+        from policy.lerobot_format.video import frames_at  # video decoding: only for video frames
 
         if self.info.get("video_path") is None:
             raise LeRobotFormatError(f"{self.root / INFO}: {key} is a video feature but video_path is null")

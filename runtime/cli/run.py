@@ -7,8 +7,8 @@ import argparse
 import sys
 
 from runtime.child_process import watch_lifeline
-from runtime.contracts.exit_codes import ExitCode
 from runtime.config import ConfigError, load_robot_config
+from runtime.contracts.exit_codes import ExitCode
 from runtime.policy_probe import wait_seconds
 
 

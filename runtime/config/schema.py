@@ -261,6 +261,8 @@ class PolicyConfig(Strict):
         """policy.endpoint stream/HOST:PORT (or stream-tls/, which needs policy.tls' root CA) is checked here."""
         if self.source != "remote" or not self.endpoint.startswith(("stream/", "stream-tls/")):
             return self
+        # policy.transport's package loads zenoh and the server
+        # policy.transport's package loads zenoh and the server
         from policy.transport.stream_frames import parse_stream_endpoint
 
         try:

@@ -61,6 +61,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from runtime.contracts import JointCommand, JointState, SafetyAction, SafetyLog
+from runtime.kinematics import urdf_path
 from runtime.limits import RobotLimits
 from runtime.motion.frames import ActionFrame
 from runtime.motion.guard import FinalGuard
@@ -152,8 +153,6 @@ class MotionController:
         self.target = CartesianTarget(TargetLimits.from_limits(lim), self._emit_target)
         self.interp = PoseInterpolator()
         if urdf is None:
-            from runtime.kinematics import urdf_path
-
             urdf = str(urdf_path(cfg.robot.model))
         self.ik = PlacoIK.from_config(cfg, urdf, self.dt * self.ik_every, self_collision=self_collision, limits=lim)
         self.filter = SafetyFilter(FilterLimits.from_limits(lim, self.dt), filter_solver)

@@ -43,6 +43,7 @@ import placo
 from runtime.limits import RobotLimits
 from runtime.motion.frames import rotation_angle
 from runtime.motion.vec import all_true, any_true
+from runtime.robots.models import arm_spec
 
 try:  # numpy's LU determinant kernel itself: np.linalg.det minus its Python argument checks (same result)
     from numpy.linalg._umath_linalg import det as _det
@@ -69,7 +70,6 @@ def home_configuration(cfg) -> np.ndarray:
     """``cfg.robot.home_q`` or the model's default home (the one the MuJoCo scenes start at)."""
     if cfg.robot.home_q is not None:
         return np.array(cfg.robot.home_q, dtype=float)
-    from runtime.robots.models import arm_spec
 
     return np.array(arm_spec(cfg.robot.model).home_q, dtype=float)
 

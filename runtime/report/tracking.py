@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.report.common import Figure, maximum, median, p99, pyplot, save
 from runtime.recorder import Recording
+from runtime.report.common import Figure, maximum, median, p99, pyplot, save
 
 MAX_FK_SAMPLES = 20000
 
@@ -81,7 +81,7 @@ def tracking_error(rec: Recording, model: str | None, tcp_frame: str = "tcp",
     tcp_t, tcp, note = t[::stride], None, ""
     if model is not None:
         try:
-            from runtime.kinematics import ArmKinematics
+            from runtime.kinematics import ArmKinematics  # pinocchio: only to replay the TCP
 
             kin = ArmKinematics.from_model(model, tcp_frame)
             if kin.dof != q_meas.shape[1]:

@@ -25,9 +25,9 @@ from typing import Callable
 
 import numpy as np
 
-from runtime.contracts.devices import Camera, CameraIntrinsics, DriverError
 from policy.no_triton import keep_triton_out_of_this_process
 from runtime.contracts import CameraFrame
+from runtime.contracts.devices import Camera, CameraIntrinsics, DriverError
 from sim_mocks.sim_state import SimState
 
 keep_triton_out_of_this_process()  # this process renders with EGL beside torch (policy/no_triton.py)

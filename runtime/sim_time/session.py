@@ -29,11 +29,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from runtime.contracts.devices import Gripper
 from drivers.mujoco_inprocess import MujocoInProcessDriver
 from runtime.config import load_robot_config
 from runtime.config.schema import CameraConfig, EnsembleConfig, MujocoDriver
 from runtime.contracts import JointState, Observation
+from runtime.contracts.devices import Gripper
 from runtime.session import ControlSession, SessionOutcome
 from runtime.sim_time.camera import SimTimeCamera, WorldStateHistory
 from runtime.sim_time.clock import SimClock

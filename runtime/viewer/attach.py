@@ -6,9 +6,11 @@ from typing import Callable
 
 import numpy as np
 
-from runtime.monotonic_clock import MONOTONIC
 from runtime.config.schema import RobotConfig
 from runtime.contracts import SafetyLog
+from runtime.kinematics import ArmKinematics
+from runtime.monotonic_clock import MONOTONIC
+from runtime.motion.frames import ActionFrame
 from runtime.viewer.queue import ViewerTap
 from runtime.viewer.rerun_log import RerunSink, open_recording
 
@@ -20,9 +22,6 @@ def start_viewer(cfg: RobotConfig, t_base_cam: np.ndarray | None, safety_log: Sa
     """A ViewerTap streaming the session to rerun: `view` (runtime.viewer.rerun_log.SPAWN or a viewer URL) and/or
     the .rrd file `save`. Its own kinematics and action frame (the policy's, with the session's T_base_cam); images
     at most once per policy period, joints and TCP at min(50 Hz, control rate). Raises ViewerError."""
-    from runtime.kinematics import ArmKinematics
-    from runtime.motion.frames import ActionFrame
-
     kin = ArmKinematics.from_model(cfg.robot.model, cfg.robot.tcp_frame)  # the viewer thread's own (not shared)
     frame = ActionFrame(cfg.policy.action_frame, cfg.policy.rotation, t_base_cam)
     lo, hi = cfg.joint_limits()

@@ -30,8 +30,8 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from runtime.monotonic_clock import MONOTONIC
 from runtime.contracts import ActionChunk, JointCommand, JointState, SafetyEvent, SafetyLog
+from runtime.monotonic_clock import MONOTONIC
 
 DRAIN_S = 0.05
 RATE_SLACK = 0.2

@@ -39,8 +39,8 @@ import zenoh  # noqa: E402
 from franky_sim import SimulationServer  # noqa: E402
 
 from calibration.board import BoardSpec  # noqa: E402
-from runtime.contracts.devices import CameraIntrinsics  # noqa: E402
 from drivers.cameras.network import FramePublisher  # noqa: E402
+from runtime.contracts.devices import CameraIntrinsics  # noqa: E402
 from runtime.zenoh_session import open_session  # noqa: E402
 from sim_mocks.franka_sim.faults import FaultInjectingRobotServer  # noqa: E402
 from sim_mocks.franka_sim.faults import Fault  # noqa: E402

@@ -35,8 +35,8 @@ import numpy as np
 from drivers.realman import wire
 from drivers.realman.errors import JOINT_STEP_WARNING, STOPPING_ERRORS
 from runtime.vendor_limits import RM75B
-from sim_mocks.realman_controller.gripper import InspireGripperSim
 from sim_mocks.realman_controller.cartesian import LinearMove, Unreachable, pose_matrix
+from sim_mocks.realman_controller.gripper import InspireGripperSim
 from sim_mocks.realman_controller.motion import FollowSegment, Hold, HermiteStop, QuinticMove
 from sim_mocks.realman_controller.vendor_queries import VendorQueries
 
@@ -304,7 +304,7 @@ class ControllerModel(VendorQueries):
         position, rpy = wire.pose_from_wire(pose)
         with self._kin_lock:
             if self._kin is None:
-                from runtime.kinematics import ArmKinematics
+                from runtime.kinematics import ArmKinematics  # pinocchio: only for Cartesian moves
 
                 self._kin = ArmKinematics.from_model(self.world.spec.arm_model)
             try:

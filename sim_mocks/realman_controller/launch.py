@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from runtime import child_process
+from runtime.config.schema import RealmanDriver
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -37,8 +38,6 @@ class MockControllerProcess:
 
     def driver_config(self, **overrides):
         """A `schema.RealmanDriver` pointing at this mock (udp_port: where the driver listens for the push)."""
-        from runtime.config.schema import RealmanDriver
-
         base = dict(type="realman", host="127.0.0.1", port=self.tcp_port, udp_ip="127.0.0.1",
                     udp_port=self.udp_port, push_source_port=self.push_source_port,
                     command_period_s=0.01, connect_timeout_s=3.0, reply_timeout_s=0.5)

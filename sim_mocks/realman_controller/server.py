@@ -251,9 +251,9 @@ class ScenePublishers:
 
     def __init__(self, world, listen: list[str], connect: list[str], camera_key: str, state_key: str,
                  size: tuple[int, int] | None, camera_hz: float, state_hz: float, task: str | None) -> None:
-        from drivers.cameras.network import FramePublisher
-        from runtime.zenoh_session import open_session
-        from sim_mocks.sim_state import SimStatePublisher
+        from drivers.cameras.network import FramePublisher  # zenoh: only with --zenoh-listen
+        from runtime.zenoh_session import open_session  # zenoh: only with --zenoh-listen
+        from sim_mocks.sim_state import SimStatePublisher  # zenoh: only with --zenoh-listen
 
         self.world = world
         self.session = open_session(listen=listen, connect=connect)
@@ -266,7 +266,7 @@ class ScenePublishers:
         self.state = SimStatePublisher(self.session, state_key)
         self.checker = None
         if task:
-            from sim_mocks.tasks import TaskChecker
+            from sim_mocks.tasks import TaskChecker  # zenoh: only with --zenoh-listen
 
             self.checker = TaskChecker(world, task)
         self._stop = threading.Event()
@@ -398,18 +398,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mock Realman controller: {e}", file=sys.stderr, flush=True)
         return 2
     if args.charuco_board is not None:  # the scene of sim_mocks/charuco_in_scene.py: the board on the hand
-        from sim_mocks.charuco_in_scene import charuco_world
+        from sim_mocks.charuco_in_scene import charuco_world  # cv2: only with --charuco-board
 
         world = charuco_world(args.scene, args.charuco_board, args.seed)
     else:
-        from sim_mocks.world import SimWorld
+        from sim_mocks.world import SimWorld  # MuJoCo: loaded once the arguments are read
 
         world = SimWorld(args.scene, args.seed)
     faults = Faults(drop_after=args.drop_after, no_reply={c: -1 for c in args.no_reply},
                     malformed=args.malformed_replies)
     can_gripper = None
     if args.can_gripper_interface:
-        from sim_mocks.piper_gripper_sim import PiperGripperOnWorld
+        from sim_mocks.piper_gripper_sim import PiperGripperOnWorld  # python-can: only with a CAN gripper
 
         bus_args = {"interface": args.can_gripper_interface, "channel": args.can_gripper_channel}
         if args.can_gripper_port is not None:

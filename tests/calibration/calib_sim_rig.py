@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.contracts.devices import RobotDriver
 from runtime.contracts import JointState
+from runtime.contracts.devices import RobotDriver
 
 
 class NoisyEncoders(RobotDriver):

@@ -14,9 +14,9 @@ import time
 import numpy as np
 import pytest
 
-from runtime.contracts.devices import ConnectionLost, DriverError, Gripper
 from drivers.cameras.network import NetworkCamera
 from drivers.franka.driver import FrankaDriver
+from runtime.contracts.devices import ConnectionLost, DriverError, Gripper
 from drivers.franka.errors import (
     FrankaCommunicationError,
     FrankaError,

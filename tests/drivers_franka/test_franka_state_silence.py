@@ -13,9 +13,9 @@ from types import SimpleNamespace
 
 import pytest
 
-from runtime.contracts.devices import ConnectionLost
 from drivers.franka.driver import FrankaDriver
 from runtime.config.schema import FrankyDriver
+from runtime.contracts.devices import ConnectionLost
 from runtime.vendor_limits import FR3
 
 

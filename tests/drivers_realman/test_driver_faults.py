@@ -12,9 +12,9 @@ import time
 import numpy as np
 import pytest
 
-from runtime.contracts.devices import ConnectionLost, DriverError
 from drivers.realman.driver import RealmanDriver
 from drivers.realman.errors import RealmanError, ReplyTimeout
+from runtime.contracts.devices import ConnectionLost, DriverError
 from runtime import child_process
 from runtime.contracts import JointCommand
 from tests.drivers_realman.conftest import FAST_RETRY, LOADED_MACHINE_STALE_S, free_udp_port, start_mock

@@ -6,11 +6,11 @@ import time
 import numpy as np
 import pytest
 
-from runtime.contracts.devices import DriverError, Gripper
 from drivers.realman import commands as cmds
 from drivers.realman.errors import RealmanError, UnsafeCommand
-from runtime.contracts import JointCommand
 from drivers.realman.smooth_stream import stream_trajectory
+from runtime.contracts import JointCommand
+from runtime.contracts.devices import DriverError, Gripper
 
 HOME = np.array([0.0, 0.6, 0.0, 0.8, 0.0, 1.74, 0.0])  # the RM75-B sim model's home pose
 

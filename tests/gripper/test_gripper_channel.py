@@ -12,10 +12,10 @@ import threading
 import numpy as np
 import pytest
 
-from runtime.contracts.devices import ConnectionLost, DriverError, Gripper, GripperState
 from drivers.mujoco_inprocess import MujocoInProcessDriver
 from drivers.realman.driver import RealmanDriver
 from runtime.config.schema import RealmanDriver as RealmanDriverConfig
+from runtime.contracts.devices import ConnectionLost, DriverError, Gripper, GripperState
 from runtime.gripper import GripperCommander, NoGripper, gripper_channel
 from tests.waiting import wait_until
 

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import torch
 
-from runtime.contracts.policy import Policy
 from policy.vla.checkpoint import load_cogact, save_checkpoint_dir
+from runtime.contracts.policy import Policy
 
 
 def test_saved_layout_matches_release(tiny_model, tmp_path):
