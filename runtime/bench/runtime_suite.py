@@ -102,6 +102,7 @@ def transport_rows(args: argparse.Namespace) -> list[Row]:
     from policy.transport.client import ZenohPolicyClient
     from policy.transport.wire import encode_request
     from runtime.contracts import Observation
+    from runtime.policy_probe import wait_for_policy
     from runtime.zenoh_session import free_tcp_port
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -116,15 +117,7 @@ def transport_rows(args: argparse.Namespace) -> list[Row]:
         rng = np.random.default_rng(0)
         image = rng.integers(0, 256, (args.size, args.size, 3), dtype=np.uint8)
         with ZenohPolicyClient(endpoint, prefix=prefix, timeout=2.0, jpeg_quality=args.jpeg) as client:
-            deadline = time.monotonic() + 15
-            while True:
-                try:
-                    client.meta(timeout=0.5)
-                    break
-                except Exception:
-                    if time.monotonic() > deadline:
-                        raise
-                    time.sleep(0.05)
+            wait_for_policy(client, endpoint, 0.5, 15.0, lambda _msg: None)
             obs = Observation(image=image, t_obs=time.monotonic(), instruction="put the red block on the blue plate")
             request_size = len(encode_request(1, image, obs.instruction, None, options={"deadline_s": 2.0},
                                               jpeg_quality=args.jpeg))

@@ -135,6 +135,7 @@ def run_client(kind: str, port: int, height: int, width: int) -> int:
     from policy.transport.client import ZenohPolicyClient
     from policy.transport.stream_client import StreamPolicyClient
     from runtime.contracts import Observation
+    from runtime.policy_probe import wait_for_policy
 
     image = np.random.default_rng(0).integers(0, 256, (height, width, 3), dtype=np.uint8)
     if kind == "stream":
@@ -142,15 +143,7 @@ def run_client(kind: str, port: int, height: int, width: int) -> int:
     else:
         session = zenoh.open(zenoh_config([], [f"tcp/127.0.0.1:{port}"], shm=(kind == "zenoh_shm")))
         client = ZenohPolicyClient(prefix="bench", timeout=5.0, session=session)
-    deadline = time.monotonic() + 20
-    while True:
-        try:
-            client.meta(timeout=1.0)
-            break
-        except Exception:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.05)
+    wait_for_policy(client, f"127.0.0.1:{port}", 1.0, 20.0, lambda _msg: None)
     obs = Observation(image=image, t_obs=time.monotonic(), instruction=INSTRUCTION)
     client.infer(obs)
     print(json.dumps({"ready": True}), flush=True)

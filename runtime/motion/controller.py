@@ -107,14 +107,6 @@ class ControllerStatus:
     last_command_t: float = float("nan")
 
 
-def hard_joint_range(cfg) -> tuple[np.ndarray, np.ndarray]:
-    """``RobotLimits.q_min_hard`` / ``q_max_hard``: the YAML's explicit range or the vendor's, without the margin -
-    what the final guard enforces (the other layers keep to the margined range, ``cfg.joint_limits()``; why:
-    runtime/limits.py)."""
-    lim = RobotLimits.from_config(cfg)
-    return lim.q_min_hard, lim.q_max_hard
-
-
 class MotionController:
     def __init__(
         self,

@@ -17,7 +17,7 @@ import yaml
 from runtime.config import RobotConfig, load_robot_config
 from runtime.config.load import ROBOTS_DIR
 from runtime.limits import RobotLimits
-from runtime.motion.controller import STOP_CHECK_BOX_MARGIN_M, MotionController, hard_joint_range
+from runtime.motion.controller import STOP_CHECK_BOX_MARGIN_M, MotionController
 from runtime.motion.safety_filter import FilterLimits
 from runtime.motion.target import TargetLimits
 from runtime.vendor_limits import arm_limits
@@ -66,8 +66,6 @@ def test_equals_what_the_layers_computed_for_every_shipped_yaml(robot):
     assert np.array_equal(cfg.velocity_limits(), lim.v_max)
     assert np.array_equal(cfg.acceleration_limits(), lim.a_max)
     assert np.array_equal(cfg.jerk_limits(), lim.j_max)
-    lo, hi = hard_joint_range(cfg)
-    assert np.array_equal(lo, lim.q_min_hard) and np.array_equal(hi, lim.q_max_hard)
     tl, fl = TargetLimits.from_config(cfg), FilterLimits.from_config(cfg, 0.002)
     for box in (tl, fl):
         assert np.array_equal(box.box_min, lim.box_min) and np.array_equal(box.box_max, lim.box_max)
@@ -102,7 +100,7 @@ def test_arrays_are_read_only_copies():
         assert not a.flags.writeable, name
         with pytest.raises(ValueError, match="read-only"):
             a[0] = 0.0
-    for a in (*cfg.joint_limits(), cfg.velocity_limits(), *hard_joint_range(cfg)):
+    for a in (*cfg.joint_limits(), cfg.velocity_limits()):
         assert not a.flags.writeable
     # built from arrays of the caller's: copies, so the caller cannot change them afterwards
     source = {name: np.array(getattr(lim, name)) for name in ARRAYS}

@@ -91,21 +91,26 @@ def test_timeout_and_late_reply_never_used(server_processes, endpoint):
         assert client.last_reply.client_send > first.t_obs
 
 
+def first_rejected_reply(client: ZenohPolicyClient, what: str, timeout: float = 10.0) -> PolicyReplyError:
+    """The error of the first reply a raw fake server sends (it has no meta key: wait until it answers at all);
+    fails if that reply is accepted."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            client.infer(obs())
+        except PolicyUnavailable:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+            continue
+        except PolicyReplyError as e:
+            return e
+        pytest.fail(f"a {what} reply was accepted")
+
+
 def test_stale_reply_is_discarded(server_processes, endpoint):
     server_processes([FAKE, "--listen", endpoint, "--mode", "stale"])
     with ZenohPolicyClient(endpoint, prefix="test", timeout=0.5) as client:
-        deadline = time.monotonic() + 10
-        while True:  # the raw stale server has no meta key: wait until it answers at all
-            try:
-                client.infer(obs())
-            except PolicyUnavailable:
-                assert time.monotonic() < deadline
-                time.sleep(0.05)
-                continue
-            except PolicyReplyError as e:
-                assert "stale" in e.reason
-                break
-            pytest.fail("a stale reply was accepted")
+        assert "stale" in first_rejected_reply(client, "stale").reason
         with pytest.raises(PolicyReplyError, match="stale"):
             client.infer(obs())
         assert client.stale_replies >= 2
@@ -114,18 +119,7 @@ def test_stale_reply_is_discarded(server_processes, endpoint):
 def test_garbage_reply_is_rejected_with_reason(server_processes, endpoint):
     server_processes([FAKE, "--listen", endpoint, "--mode", "garbage"])
     with ZenohPolicyClient(endpoint, prefix="test", timeout=0.5) as client:
-        deadline = time.monotonic() + 10
-        while True:
-            try:
-                client.infer(obs())
-            except PolicyUnavailable:
-                assert time.monotonic() < deadline
-                time.sleep(0.05)
-                continue
-            except PolicyReplyError as e:
-                assert "garbage reply" in e.reason
-                break
-            pytest.fail("a garbage reply was accepted")
+        assert "garbage reply" in first_rejected_reply(client, "garbage").reason
         assert client.garbage_replies >= 1
 
 
