@@ -1,22 +1,20 @@
-"""How the calibration wizard moves the arm and reads it: the `WizardMotion` it talks to, and `DirectMotion`.
+"""How the calibration wizard moves the arm and reads it: the `WizardMotion` it talks to, and `ReadOnlyMotion`.
 
 The wizard (calibration/wizard.py) never ticks a controller itself: it sends base-frame axis-angle deltas
 (`apply_action`), lets time pass while the arm follows (`run_for`), and reads the measured state, the controller's
 target, mode and safety events. Two implementations:
 
-* `calibration/session_agent.py: SessionMotion` - the wizard as a motion source inside a ControlSession (the same
-  e-stop sources, watchdogs, driver-loss handling and brake on stop as cogact-run). cogact-calibrate always uses it
-  to move an arm, real or simulated.
-* `DirectMotion` (here) - the runtime's MotionController ticked against the driver on the caller's clock, with no
-  session around it. For lock-step simulation in the tests (drivers/mujoco_inprocess.py stepping MuJoCo per command,
-  `SimulationClock`: thousands of ticks in seconds of wall time), and for --manual, where nothing is commanded and
-  only `state()` is used.
+* `calibration/session_agent.py: SessionMotion` - the wizard as the motion source of a ControlSession (the same
+  e-stop sources, watchdogs, driver-loss handling and brake on stop as cogact-run), on the session's clock: the
+  monotonic one (cogact-calibrate) or simulated time (the tests: calibration/wizard_session.py builds both). It is
+  the only way the wizard moves an arm.
+* `ReadOnlyMotion` (here) - for --manual, where the user moves the arm and nothing is commanded: it reads the
+  driver and the camera, and refuses every motion.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
@@ -27,41 +25,6 @@ from runtime.contracts.devices import Camera, RobotDriver
 
 class CalibrationAborted(RuntimeError):
     """The session ended under the wizard (e-stop, a signal, a lost link); the message is the session's reason."""
-
-
-class Clock(Protocol):
-    def now(self) -> float: ...
-
-    def wait_until(self, t: float) -> None: ...
-
-
-class MonotonicClock:
-    """Wall time (time.monotonic, the clock drivers stamp JointState.t with)."""
-
-    def now(self) -> float:
-        return time.monotonic()
-
-    def wait_until(self, t: float) -> None:
-        dt = t - time.monotonic()
-        if dt > 0:
-            time.sleep(dt)
-
-
-class SimulationClock:
-    """Lock-step simulated time: `now` is the physics clock; waiting advances the physics (idle ticks).
-    With drivers that step the physics on every command (drivers/mujoco_inprocess.py), a tick already moved
-    time by one command period and waiting costs nothing."""
-
-    def __init__(self, time_fn: Callable[[], float], idle_step: Callable[[], None]) -> None:
-        self._time = time_fn
-        self._idle = idle_step
-
-    def now(self) -> float:
-        return float(self._time())
-
-    def wait_until(self, t: float) -> None:
-        while self._time() < t - 1e-9:
-            self._idle()
 
 
 class WizardMotion(Protocol):
@@ -101,69 +64,48 @@ def calibration_config(cfg):
     return cfg.model_copy(update={"policy": policy})
 
 
-class DirectMotion:
-    """The runtime's motion stack (MotionController.from_config: target limits, IK, safety-filter QP,
-    ruckig, final guard) ticked against `driver` at the control rate on `clock`."""
+class ReadOnlyMotion:
+    """`WizardMotion` for --manual: the measured state and the camera, on the wall clock; nothing is commanded
+    (the motion calls raise RuntimeError: the manual procedure never makes them), so no controller and no session
+    are needed."""
 
-    def __init__(self, cfg, driver: RobotDriver, kinematics, clock: Clock | None = None,
-                 control_hz: float | None = None) -> None:
-        self.cfg, self.driver, self.kin = cfg, driver, kinematics
-        self.clock = clock or MonotonicClock()
-        self.control_hz = control_hz
-        self.controller = None
-        self.dt = 1.0 / float(control_hz or cfg.rates.control_hz)
-        self.policy_period = float(cfg.rates.policy_period_s)
+    def __init__(self, driver: RobotDriver) -> None:
+        self.driver = driver
+        self.dt = float(driver.command_period)
+        self.policy_period = self.dt
 
     def begin(self, state: JointState) -> None:
-        from runtime.motion.controller import MotionController  # placo: the wizard's --manual path never needs it
-
-        self.controller = MotionController.from_config(calibration_config(self.cfg), self.kin, None,
-                                                       control_hz=self.control_hz)
-        self.controller.reset(state)
-        self.dt = self.controller.dt
-        self.policy_period = self.controller.policy_period
+        raise RuntimeError("--manual: the wizard does not move the arm")
 
     def now(self) -> float:
-        return self.clock.now()
+        return time.monotonic()
 
     def state(self) -> JointState:
         return self.driver.read_state()
 
     def target(self) -> tuple[np.ndarray, np.ndarray]:
-        t = self.controller.target
-        return np.array(t.p, float), np.array(t.R, float)
+        raise RuntimeError("--manual: there is no controller target")
 
     def apply_action(self, delta: np.ndarray) -> None:
-        self.controller.apply_action(np.asarray(delta, float), self.clock.now())
-
-    def _tick(self, t: float) -> None:
-        state = self.driver.read_state()
-        self.driver.command(self.controller.tick(state, t))
+        raise RuntimeError("--manual: the wizard does not move the arm")
 
     def run_for(self, duration: float) -> None:
-        dt = self.controller.dt
-        t = self.clock.now()
-        t_end = t + duration
-        while t < t_end:
-            self._tick(t)
-            t += dt
-            self.clock.wait_until(t)
-            t = max(t, self.clock.now())
+        raise RuntimeError("--manual: the wizard does not move the arm")
 
     def n_events(self) -> int:
-        return len(self.controller.events)
+        return 0
 
     def events_since(self, n0: int) -> list[SafetyEvent]:
-        return list(self.controller.events.events[n0:])
+        return []
 
     def mode(self):
-        return self.controller.status.mode
+        return None
 
     def reason(self) -> str:
-        return self.controller.status.reason
+        return ""
 
     def frame(self, camera: Camera, timeout: float = 2.0) -> CameraFrame:
-        return camera.read(timeout=timeout)  # lock-step and --manual: the camera renders / reads on demand
+        return camera.read(timeout=timeout)  # the user has stopped the arm and pressed Enter: the next frame
 
     def check(self) -> None:
         pass

@@ -18,7 +18,8 @@ Manual (--manual): the user jogs or free-drives the arm and presses Enter for ea
 
 Motion goes as base-frame axis-angle deltas (one per policy period, below the YAML's per-step caps), exactly what
 the runtime feeds the controller from a policy; the calibration is unknown yet, so the action frame is the base.
-Time is the motion link's: the session's monotonic clock, or (DirectMotion, in tests) the physics clock in lock-step.
+Time is the motion link's: the session's clock, monotonic (cogact-calibrate) or simulated (the tests), or for
+--manual the wall clock of calibration/motion_link.py's ReadOnlyMotion.
 """
 
 from __future__ import annotations
@@ -34,15 +35,14 @@ from calibration.board import BoardError, BoardSpec
 from calibration.compute import CalibrationError, CalibrationOutcome, Sample, compute_calibration
 from calibration.detect import BoardDetector
 from calibration.intrinsics import IntrinsicsError, board_corners, estimate_intrinsics, resolve_intrinsics
-from calibration.motion_link import (  # noqa: F401 (Clock and the clocks are re-exported for callers)
-    CalibrationAborted, Clock, DirectMotion, MonotonicClock, SimulationClock, WizardMotion, calibration_config)
+from calibration.motion_link import WizardMotion
 from calibration.poses import board_visible, generate_poses
 from calibration.reach import reachability_check
 from calibration.result_file import Calibration, CalibrationNotWritten, utc_now, write_calibration
 from calibration.solvers import HandEyeError, mount_poses, solve_all
 from calibration.transforms import make_T, pose_error, rotvec_of
 from runtime.contracts import SafetyAction
-from runtime.contracts.devices import Camera, CameraIntrinsics, RobotDriver
+from runtime.contracts.devices import Camera, CameraIntrinsics
 
 PROBE_POSES = 4
 PROBE_TILT_DEG = 12.0
@@ -74,39 +74,33 @@ class WizardOptions:
     settle_s: float = 0.5
     manual: bool = False
     max_move_s: float = 6.0
-    control_hz: float | None = None  # default: the YAML's rates.control_hz
     overwrite: bool = False  # --force: replace a better calibration / write a bad one
     min_samples: int = 6
     progress: bool = False  # a progress bar over the poses (tqdm, on stderr): rate and time left
 
 
 class CalibrationWizard:
-    """`motion` moves and reads the arm (cogact-calibrate: calibration/session_agent.py's SessionMotion); without it,
-    a DirectMotion ticks `driver` on `clock` (lock-step simulation in tests, or --manual where nothing moves)."""
+    """`motion` moves and reads the arm: calibration/session_agent.py's SessionMotion (the wizard as a ControlSession's
+    motion source; calibration/wizard_session.py builds it), or for --manual calibration/motion_link.py's
+    ReadOnlyMotion (the user moves the arm; nothing is commanded)."""
 
     def __init__(
         self,
         cfg,
-        driver: RobotDriver | None,
+        motion: WizardMotion,
         camera: Camera,
         kinematics,
         out_path: str | Path | None,
         options: WizardOptions | None = None,
-        clock: Clock | None = None,
         say: Callable[[str], None] = print,
         input_stream: IO[str] | None = None,
         intrinsics: CameraIntrinsics | None = None,
-        motion: WizardMotion | None = None,
     ) -> None:
         self.cfg = cfg
         self.camera = camera
         self.kin = kinematics
         self.out_path = Path(out_path) if out_path else None
         self.opt = options or WizardOptions(n_poses=cfg.calibration.poses, settle_s=cfg.calibration.settle_s)
-        if motion is None:
-            if driver is None:
-                raise ValueError("CalibrationWizard needs a driver or a motion link")
-            motion = DirectMotion(cfg, driver, kinematics, clock, control_hz=self.opt.control_hz)
         self.motion = motion
         self.say = say
         self.input = input_stream

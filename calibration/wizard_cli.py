@@ -149,16 +149,13 @@ def main(argv: list[str] | None = None) -> int:
 def _calibrate(loaded, cfg, args, out: Path, sim_board: BoardSpec, stack: ExitStack) -> int:
     """Build the stack with runtime/app.py's steps (cogact-run's order), then run the wizard as the session's
     motion source (or, --manual, read the arm while the user moves it)."""
-    from calibration.motion_link import MonotonicClock, calibration_config
-    from calibration.session_agent import SessionMotion
+    from calibration.motion_link import ReadOnlyMotion
     from calibration.wizard import CalibrationWizard, WizardError, WizardOptions
+    from calibration.wizard_session import wizard_session
     from runtime.app import (connect_driver, open_estop, open_transport, start_camera, start_estop_sources,
                              start_simulator, stop_session_on_signals)
     from runtime.gripper import gripper_channel
     from runtime.kinematics import ArmKinematics
-    from runtime.session import ControlSession
-    from runtime.stack import build_session_parts
-    from runtime.status_line import StatusPrinter
 
     options = WizardOptions(n_poses=args.poses or cfg.calibration.poses, settle_s=cfg.calibration.settle_s,
                             manual=args.manual, overwrite=args.force, progress=not args.no_progress)
@@ -172,7 +169,7 @@ def _calibrate(loaded, cfg, args, out: Path, sim_board: BoardSpec, stack: ExitSt
     kin = ArmKinematics.from_model(cfg.robot.model, cfg.robot.tcp_frame)
     if args.manual:
         driver = connect_driver(cfg, sim, stack, _log)
-        wizard = CalibrationWizard(cfg, driver, camera, kin, out, options, clock=MonotonicClock(), say=_say,
+        wizard = CalibrationWizard(cfg, ReadOnlyMotion(driver), camera, kin, out, options, say=_say,
                                    input_stream=sys.stdin)
         try:
             wizard.run()
@@ -180,27 +177,20 @@ def _calibrate(loaded, cfg, args, out: Path, sim_board: BoardSpec, stack: ExitSt
             return _fail(str(e))
         return 0
 
-    agent = SessionMotion(cfg.rates.control_hz, cfg.rates.policy_period_s)
-
     def make_gripper(driver):
         gripper = gripper_channel(driver.gripper, lambda _e: None)  # the wizard never moves the gripper
         stack.callback(gripper.close)
         return gripper
 
-    # the wizard is the session's motion source; its actions are in the base frame (calibration_config)
-    parts = build_session_parts(cfg, camera=camera, agent=agent, motion_cfg=calibration_config(cfg),
-                                connect_driver=lambda: connect_driver(cfg, sim, stack, _log), make_gripper=make_gripper,
-                                estop_latch=latch, sim=sim, zenoh=zsession)
-    motion, driver = parts.motion, parts.driver
+    built = wizard_session(cfg, camera=camera, kinematics=kin, out_path=out, options=options, say=_say,
+                           connect_driver=lambda: connect_driver(cfg, sim, stack, _log), make_gripper=make_gripper,
+                           estop_latch=latch, sim=sim, zenoh=zsession)
     start_estop_sources(cfg, zsession, latch, stack, _log)
-    wizard = CalibrationWizard(cfg, None, camera, kin, out, options, say=_say, motion=agent)
-    agent.procedure = lambda _motion: wizard.run()
-    session = ControlSession(parts, status=StatusPrinter(enabled=False))
-    stop_session_on_signals(session)
+    stop_session_on_signals(built.session)
     if cfg.estop.zenoh_key:
         _log(f"e-stop: publish 'stop' on {cfg.estop.zenoh_key}; Ctrl-C or SIGTERM brakes and ends")
-    outcome = session.run()
-    return _report(outcome, agent, motion, driver)
+    outcome = built.run()
+    return _report(outcome, built.agent, built.parts.motion, built.parts.driver)
 
 
 def _still(driver) -> str:

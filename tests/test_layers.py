@@ -28,6 +28,7 @@ APP_LAYER = {
     "drivers/bench/": "benchmarks",
     "policy/bench/": "benchmarks",
     "calibration/wizard_cli.py": "cogact-calibrate",
+    "calibration/wizard_session.py": "the wizard as a session's motion source (cogact-calibrate and the tests)",
     "calibration/bench.py": "a benchmark",
     "policy/serve_cli.py": "cogact-serve: starts a policy server",
     "policy/train_cli.py": "cogact-train",

@@ -74,6 +74,16 @@ class ClockedDriver(MujocoInProcessDriver):
         self._due = self.substeps
 
 
+def sim_time_rates(rates, control_hz: float | None = None):
+    """The YAML's rates for a lock-step run: real-time scheduling left alone (nothing is late in simulated time),
+    optionally another control rate."""
+    update: dict[str, Any] = {"realtime": rates.realtime.model_copy(update={
+        "priority": None, "cpus": None, "lock_memory": False, "switch_interval_s": None})}
+    if control_hz is not None:
+        update["control_hz"] = float(control_hz)
+    return rates.model_copy(update=update)
+
+
 class InlineGripper:
     """GripperCommander's interface over a `Gripper`, sending in the caller's thread (see the module docstring)."""
 
@@ -167,8 +177,7 @@ class SimTimeRun:
             "driver": MujocoDriver(type="mujoco", scene=base.sim.scene, command_period_s=1.0 / hz),
             "cameras": [CameraConfig(name="main", type="mujoco", width=opts.width, height=opts.height,
                                      fps=base.cameras[0].fps if base.cameras else 30.0)],
-            "rates": base.rates.model_copy(update={"realtime": base.rates.realtime.model_copy(update={
-                "priority": None, "cpus": None, "lock_memory": False, "switch_interval_s": None})}),
+            "rates": sim_time_rates(base.rates),
         })
         self.instruction = opts.instruction or base.policy.instruction or base.sim.task
         self.seed = base.sim.seed if opts.seed is None else int(opts.seed)

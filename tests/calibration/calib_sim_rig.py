@@ -1,12 +1,18 @@
-"""Helpers for the calibration tests in MuJoCo: a scene with the board on the hand, the in-process driver,
-noisy joint encoders, a camera that can hide the board, and the wizard wired to the physics clock."""
+"""Helpers for the calibration tests in MuJoCo: a scene with the board on the hand, noisy joint encoders, a camera
+that can hide the board, and the wizard run as the motion source of a ControlSession on simulated time
+(calibration/wizard_session.py on runtime/sim_time's SimClock, the in-process arm stepped in lock-step)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any, Callable
+
 import numpy as np
 
-from runtime.contracts import JointState
+from runtime.contracts import CameraFrame, JointState
 from runtime.contracts.devices import RobotDriver
+
+RIG_CONTROL_HZ = 100.0  # both arms: a lock-step second costs 100 ticks of wall time, not 250
 
 
 class NoisyEncoders(RobotDriver):
@@ -44,9 +50,6 @@ class NoisyEncoders(RobotDriver):
     def close(self):
         self.inner.close()
 
-    def step_idle(self):
-        self.inner.step_idle()
-
 
 class HidingCamera:
     """A camera whose frames number `hidden` (1-based read count) show no board (an arm link or a person in the way)."""
@@ -61,8 +64,6 @@ class HidingCamera:
         pass
 
     def read(self, timeout: float = 1.0):
-        from runtime.contracts import CameraFrame
-
         f = self.inner.read(timeout)
         self.reads += 1
         if self.reads in self.hidden:
@@ -76,26 +77,88 @@ class HidingCamera:
         pass
 
 
+class ClockStampedCamera:
+    """Frames rendered on demand, stamped with the simulated time of the physics state they show (the tick the
+    arm last stood at), as runtime/sim_time/camera.py's SimTimeCamera stamps them."""
+
+    def __init__(self, inner, stamp: Callable[[], float]) -> None:
+        self.inner, self.stamp = inner, stamp
+        self.serial = inner.serial
+
+    def start(self):
+        pass
+
+    def read(self, timeout: float = 1.0):
+        f = self.inner.read(timeout)
+        return CameraFrame(f.image, self.stamp(), f.seq, f.camera_serial)
+
+    def intrinsics(self):
+        return self.inner.intrinsics()
+
+    def close(self):
+        pass
+
+
+@dataclass
+class Rig:
+    cfg: Any  # the robot's YAML at RIG_CONTROL_HZ, real-time scheduling off
+    world: Any  # the SimWorld with the board
+    driver: Any  # the in-process arm stepping the physics per command (wall-clock sessions, --manual)
+    camera: Any  # the scene's camera, rendering on demand, with sensor noise
+    kin: Any
+    joint_noise: float = 0.0
+    seed: int = 0
+    glitch: range = range(0)
+
+
 def make_rig(scene: str, robot: str, cfg_update=None, image_noise: float = 0.0, joint_noise: float = 0.0, seed: int = 0,
-             glitch: range = range(0)):
-    """(cfg, world, driver, camera, kinematics, clock) for a wizard run in `scene`."""
+             glitch: range = range(0)) -> Rig:
+    """A `Rig` for a wizard run in `scene`; `cfg_update(cfg)` edits the YAML first."""
     from calibration.board import BoardSpec
-    from calibration.wizard import SimulationClock
     from drivers.mujoco_inprocess import MujocoInProcessDriver
     from runtime.config.load import load_robot_config
     from runtime.kinematics import ArmKinematics
+    from runtime.sim_time.session import sim_time_rates
     from sim_mocks.charuco_in_scene import SimWorldCamera, charuco_world
 
     cfg = load_robot_config(robot).config
     board = BoardSpec.from_config(cfg.calibration.board)  # the printed board is the one the shipped YAML names
     if cfg_update is not None:
         cfg = cfg_update(cfg)
+    cfg = cfg.model_copy(update={"rates": sim_time_rates(cfg.rates, RIG_CONTROL_HZ)})
     world = charuco_world(scene, board)
-    driver = MujocoInProcessDriver(world, command_period=0.01)
+    driver = MujocoInProcessDriver(world, command_period=1.0 / RIG_CONTROL_HZ)
     driver.connect()
-    if joint_noise > 0 or len(glitch):
-        driver = NoisyEncoders(driver, joint_noise, seed, glitch)
     camera = SimWorldCamera(world, noise_std=image_noise, seed=seed)
     kin = ArmKinematics.from_model(cfg.robot.model)
-    clock = SimulationClock(lambda: world.time, driver.step_idle)
-    return cfg, world, driver, camera, kin, clock
+    return Rig(cfg, world, driver, camera, kin, joint_noise, seed, glitch)
+
+
+def run_wizard(rig: Rig, out, options, camera=None, say: Callable[[str], None] = lambda s: None, procedure=None,
+               sessions: list | None = None):
+    """The wizard as the motion source of a ControlSession on simulated time: SimClock, the in-process arm stepped
+    by one control period per tick (runtime/sim_time/session.py's ClockedDriver, with the rig's encoder noise),
+    `camera` (default the rig's) stamped on the clock. Returns what the procedure returned (the wizard's
+    WizardResult); its WizardError is raised again. `sessions` collects the built WizardSession."""
+    from calibration.wizard_session import wizard_session
+    from runtime.sim_time.clock import SimClock
+    from runtime.sim_time.session import ClockedDriver, InlineGripper
+
+    clock = SimClock(t0=rig.world.time)
+    arm = ClockedDriver(rig.world, clock, 1.0 / rig.cfg.rates.control_hz)
+    arm.connect()
+    clock.tick_hooks.append(arm.advance)
+    driver = NoisyEncoders(arm, rig.joint_noise, rig.seed, rig.glitch) if rig.joint_noise > 0 or len(rig.glitch) else arm
+    cam = ClockStampedCamera(camera or rig.camera, lambda: arm.t_state)
+    kw = {} if procedure is None else {"procedure": procedure}
+    built = wizard_session(rig.cfg, camera=cam, kinematics=rig.kin, out_path=out, options=options, say=say,
+                           connect_driver=lambda: driver,
+                           make_gripper=lambda d: InlineGripper(d.gripper), clock=clock, **kw)
+    if sessions is not None:
+        sessions.append(built)
+    with clock.member("control"):
+        outcome = built.run()
+    if built.agent.error is not None:
+        raise built.agent.error
+    assert built.agent.result is not None or procedure is not None, outcome
+    return built.agent.result

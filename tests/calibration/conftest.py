@@ -14,7 +14,7 @@ def rig():
 
     def build(*args, **kw):
         r = make_rig(*args, **kw)
-        worlds.append(r[1])
+        worlds.append(r.world)
         return r
 
     yield build

@@ -1,5 +1,6 @@
-"""The unattended wizard in MuJoCo, for both arms: board rendered on the hand, the scene's camera, the runtime's
-motion stack (MotionController) driving the in-process driver at 100 Hz on the physics clock, sensor noise on the
+"""The unattended wizard in MuJoCo, for both arms: board rendered on the hand, the scene's camera, the wizard as the
+motion source of a ControlSession (calibration/wizard_session.py: the runtime's motion stack, e-stop latch and
+watchdogs) at 100 Hz on simulated time, the in-process arm stepped in lock-step with the ticks, sensor noise on the
 image and on the joint encoders. The recovered camera pose must be within 2 mm / 0.2 deg of the scene's truth."""
 
 from __future__ import annotations
@@ -10,19 +11,17 @@ import pytest
 from calibration.result_file import load_calibration
 from calibration.transforms import pose_error
 from calibration.wizard import CalibrationWizard, WizardError, WizardOptions
-from calib_sim_rig import HidingCamera, make_rig
+from calib_sim_rig import HidingCamera, make_rig, run_wizard
 
 pytestmark = pytest.mark.slow
 
 ARMS = [("realman_table", "realman_sim"), ("franka_table", "franka_sim")]
 
 
-def _wizard(rig, out, n_poses=15, manual=False, input_stream=None, lines=None, camera=None, **opt):
-    cfg, world, driver, cam, kin, clock = rig
-    options = WizardOptions(n_poses=n_poses, settle_s=0.3, control_hz=100, manual=manual, **opt)
-    say = (lines.append if lines is not None else (lambda s: None))
-    return CalibrationWizard(cfg, driver, camera or cam, kin, out, options, clock=clock, say=say,
-                             input_stream=input_stream)
+def _wizard(rig, out, n_poses=15, lines=None, camera=None, **opt):
+    """The unattended wizard on simulated time (calib_sim_rig.run_wizard): its WizardResult, or its WizardError."""
+    options = WizardOptions(n_poses=n_poses, settle_s=0.3, **opt)
+    return run_wizard(rig, out, options, camera=camera, say=lines.append if lines is not None else (lambda s: None))
 
 
 @pytest.fixture(scope="module", params=ARMS, ids=["rm75b", "fr3"])
@@ -31,8 +30,8 @@ def calibrated(request, tmp_path_factory):
     rig = make_rig(scene, robot, image_noise=2.0, joint_noise=1e-4, seed=3)
     out = tmp_path_factory.mktemp(robot) / "handeye.yaml"
     lines: list[str] = []
-    result = _wizard(rig, out, lines=lines).run()
-    world = rig[1]
+    result = _wizard(rig, out, lines=lines)
+    world = rig.world
     yield rig, result, out, lines, world.camera_pose_in_base()
     world.close()
 
@@ -51,14 +50,14 @@ def test_wizard_recovers_the_scene_camera(calibrated):
     assert np.allclose(cal.T_base_cam, result.outcome.X, atol=1e-9)
     assert cal.mode == "eye_to_hand" and cal.n_samples == rep.n_samples and cal.verdict == rep.verdict
     assert cal.errors["reprojection_px"]["median"] < 1.0
-    assert cal.board["cols"] == 7 and cal.camera_serial == f"{rig[1].scene_name}:{rig[1].camera_name}"
+    assert cal.board["cols"] == 7 and cal.camera_serial == f"{rig.world.scene_name}:{rig.world.camera_name}"
 
 
 def test_board_mount_is_recovered_too(calibrated):
     from sim_mocks.charuco_in_scene import true_T_tcp_board
 
     rig, result, *_ = calibrated
-    world = rig[1]
+    world = rig.world
     dt, dr = pose_error(result.outcome.Y, true_T_tcp_board(world.model, world.data))
     assert dt < 3e-3 and np.rad2deg(dr) < 0.3
 
@@ -72,7 +71,7 @@ def test_camera_frame_deltas_land_where_the_true_calibration_puts_them(calibrate
     recovered = ActionFrame("camera", "rpy", cal.T_base_cam)
     truth = ActionFrame("camera", "rpy", T_true)
     rng = np.random.default_rng(0)
-    R_tcp = rig[4].fk(np.array(rig[1].arm.home_q))[:3, :3]
+    R_tcp = rig.kin.fk(np.array(rig.world.arm.home_q))[:3, :3]
     p = np.array([0.35, 0.0, 0.25])
     p_true = p.copy()
     for _ in range(20):  # a 20-step episode of 5 cm / 0.3 rad deltas in the camera frame
@@ -94,7 +93,7 @@ def test_wrong_board_layout_in_the_yaml_is_named(tmp_path, rig):
     rig = rig("realman_table", "realman_sim", cfg_update=wrong_board)
     out = tmp_path / "c.yaml"
     with pytest.raises(WizardError, match=r"calibration\.board") as e:
-        _wizard(rig, out).run()
+        _wizard(rig, out)
     assert "5 x 4" in str(e.value) and not out.exists()
 
 
@@ -102,7 +101,7 @@ def test_too_few_poses_writes_nothing(tmp_path, rig):
     rig = rig("realman_table", "realman_sim")
     out = tmp_path / "c.yaml"
     with pytest.raises(WizardError, match=r"only [0-4] usable samples .* need at least 6.*no calibration written"):
-        _wizard(rig, out, n_poses=4).run()
+        _wizard(rig, out, n_poses=4)
     assert not out.exists()
 
 
@@ -111,9 +110,9 @@ def test_board_hidden_in_some_poses_is_reported_and_skipped(tmp_path, rig):
     out = tmp_path / "c.yaml"
     lines: list[str] = []
     # frame reads: 1 = start sample, 2.. = one per pose
-    camera = HidingCamera(rig[3], hidden={3, 5, 6})
+    camera = HidingCamera(rig.camera, hidden={3, 5, 6})
     with pytest.raises(WizardError, match=r"only [0-4] usable samples") as e:
-        _wizard(rig, out, n_poses=7, lines=lines, camera=camera).run()
+        _wizard(rig, out, n_poses=7, lines=lines, camera=camera)
     hidden = [line for line in lines if "board not detected" in line and "skipped" in line]
     assert len(hidden) == 3 and all("no DICT_5X5_100 markers seen" in h for h in hidden)
     assert str(e.value).count("board not detected") == 3  # the error lists every skipped sample
@@ -127,7 +126,7 @@ def test_a_motion_the_safety_layer_refuses_is_skipped(tmp_path, rig):
     out = tmp_path / "c.yaml"
     lines: list[str] = []
     with pytest.raises(WizardError, match=r"only 5 usable samples") as e:
-        _wizard(rig, out, n_poses=6, lines=lines).run()
+        _wizard(rig, out, n_poses=6, lines=lines)
     skipped = [line for line in lines if "pose skipped" in line]
     assert len(skipped) == 1 and "following_error" in skipped[0], lines
     assert sum("detection ok" in line for line in lines) == 5  # it went on after the refusal
@@ -147,7 +146,7 @@ def test_joint_range_too_tight_for_any_tilt(tmp_path, rig):
     out = tmp_path / "c.yaml"
     lines: list[str] = []
     with pytest.raises(WizardError, match=r"only 1 usable samples"):
-        _wizard(rig, out, n_poses=10, lines=lines).run()
+        _wizard(rig, out, n_poses=10, lines=lines)
     assert any("only 0 more poses" in line for line in lines)
     assert not out.exists()
 
@@ -184,15 +183,18 @@ class _CameraWithoutIntrinsics:
 
 
 def test_manual_mode_with_intrinsics_estimated_from_the_views(tmp_path, rig):
+    from calibration.motion_link import ReadOnlyMotion
+
     r = rig("realman_table", "realman_sim")
-    cfg, world, driver, cam, kin, clock = r
+    world = r.world
     home = np.array(world.arm.home_q)
     rng = np.random.default_rng(5)
     jogs = [home + np.r_[rng.uniform(-0.15, 0.15, 4), rng.uniform(-0.45, 0.45, 3)] for _ in range(13)]
     out = tmp_path / "manual.yaml"
     lines: list[str] = []
-    result = _wizard(r, out, n_poses=20, manual=True, input_stream=_JoggingUser(world, jogs), lines=lines,
-                     camera=_CameraWithoutIntrinsics(cam)).run()
+    options = WizardOptions(n_poses=20, manual=True)
+    result = CalibrationWizard(r.cfg, ReadOnlyMotion(r.driver), _CameraWithoutIntrinsics(r.camera), r.kin, out,
+                               options, say=lines.append, input_stream=_JoggingUser(world, jogs)).run()
     assert sum("press Enter" in line for line in lines) == 14  # 13 jogs, then q
     assert any(line.startswith("intrinsics estimated from") for line in lines)
     true_fx = world.camera_intrinsics().fx
@@ -207,10 +209,12 @@ def test_eye_in_hand_wrist_camera(tmp_path):
     turned 90 deg, away from the objects); the wizard recovers T_tcp_cam."""
     from calibration.board import BoardSpec
     from calibration.transforms import make_T
-    from calibration.wizard import SimulationClock
+    from calib_sim_rig import RIG_CONTROL_HZ, Rig
     from drivers.mujoco_inprocess import MujocoInProcessDriver
     from runtime.config.load import load_robot_config
     from runtime.kinematics import ArmKinematics
+    from runtime.robots.models import arm_spec
+    from runtime.sim_time.session import sim_time_rates
     from sim_mocks.charuco_in_scene import WRIST_CAMERA, SimWorldCamera, eye_in_hand_world, true_T_tcp_cam
 
     cfg = load_robot_config("realman_sim").config
@@ -218,11 +222,10 @@ def test_eye_in_hand_wrist_camera(tmp_path):
     cfg = cfg.model_copy(update={
         "calibration": cfg.calibration.model_copy(update={"mode": "eye_in_hand"}),
         "limits": cfg.limits.model_copy(update={"workspace": ws}),
+        "rates": sim_time_rates(cfg.rates, RIG_CONTROL_HZ),
     })
     spec = BoardSpec.from_config(cfg.calibration.board)
     kin = ArmKinematics.from_model("rm75b")
-    from runtime.robots.models import arm_spec
-
     q0 = np.array(arm_spec("rm75b").home_q)
     q0[0] += np.pi / 2
     T_hand_cam = make_T(np.eye(3), [0.07, 0.0, 0.05])  # 7 cm off the tool axis, looking along it
@@ -230,15 +233,11 @@ def test_eye_in_hand_wrist_camera(tmp_path):
     world = eye_in_hand_world("realman_table", spec, T_hand_cam, centre)
     try:
         world.teleport_arm(q0)
-        driver = MujocoInProcessDriver(world, command_period=0.01)
-        driver.connect()
         camera = SimWorldCamera(world, noise_std=2.0, camera=WRIST_CAMERA, fovy_deg=60.0)
-        clock = SimulationClock(lambda: world.time, driver.step_idle)
+        rig = Rig(cfg, world, MujocoInProcessDriver(world, command_period=1.0 / RIG_CONTROL_HZ), camera, kin)
         out = tmp_path / "wrist.yaml"
         lines: list[str] = []
-        wiz = CalibrationWizard(cfg, driver, camera, kin, out, WizardOptions(n_poses=12, settle_s=0.3, control_hz=100),
-                                clock=clock, say=lines.append)
-        result = wiz.run()
+        result = run_wizard(rig, out, WizardOptions(n_poses=12, settle_s=0.3), say=lines.append)
         dt, dr = pose_error(result.outcome.X, true_T_tcp_cam(world))
         assert dt < 2e-3 and np.rad2deg(dr) < 0.2, lines[-8:]
         cal = load_calibration(out)
@@ -276,22 +275,16 @@ class _WallClockDriver:
 
 
 def _session_with_wizard(rig, procedure, lose_after=None):
-    """A ControlSession (runtime/session.py) whose motion source is the wizard (calibration/session_agent.py),
-    over the in-process driver on the wall clock: the parts cogact-calibrate builds, minus the processes."""
-    from calibration.motion_link import calibration_config
-    from calibration.session_agent import SessionMotion
+    """A ControlSession (runtime/session.py) whose motion source is the wizard (calibration/wizard_session.py), over
+    the in-process driver on the wall clock: the parts cogact-calibrate builds, minus the processes."""
+    from calibration.wizard_session import wizard_session
     from runtime.gripper import gripper_channel
-    from runtime.session import ControlSession
-    from runtime.stack import build_session_parts
 
-    cfg, world, driver, cam, kin, _ = rig
-    wall = _WallClockDriver(driver, lose_after)
-    agent = SessionMotion(cfg.rates.control_hz, cfg.rates.policy_period_s)
-    wiz = CalibrationWizard(cfg, None, cam, kin, None, WizardOptions(settle_s=0.1), say=lambda s: None, motion=agent)
-    agent.procedure = lambda motion: procedure(wiz, motion)
-    parts = build_session_parts(cfg, camera=cam, agent=agent, motion_cfg=calibration_config(cfg),
-                                connect_driver=lambda: wall, make_gripper=lambda d: gripper_channel(d.gripper, lambda e: None))
-    return ControlSession(parts), agent, wall
+    wall = _WallClockDriver(rig.driver, lose_after)
+    built = wizard_session(rig.cfg, camera=rig.camera, kinematics=rig.kin, options=WizardOptions(settle_s=0.1),
+                           say=lambda s: None, procedure=procedure, connect_driver=lambda: wall,
+                           make_gripper=lambda d: gripper_channel(d.gripper, lambda e: None))
+    return built.session, built.agent, wall
 
 
 def _no_overrun_brake(cfg):  # a loaded test machine must not turn scheduling hiccups into a brake here
@@ -312,7 +305,7 @@ def test_wizard_moves_the_arm_as_the_motion_source_of_a_control_session(rig):
     from runtime.contracts.exit_codes import ExitCode
 
     r = rig("realman_table", "realman_sim", cfg_update=_no_overrun_brake)
-    kin, world = r[4], r[1]
+    kin, world = r.kin, r.world
     goal = _tilted_goal(kin, world)
     session, agent, wall = _session_with_wizard(r, lambda wiz, motion: wiz.move_to(goal))
     outcome = session.run()
@@ -331,7 +324,7 @@ def test_an_estop_during_a_move_stops_the_arm_and_ends_the_calibration(rig):
     from runtime.motion.controller import Mode
 
     r = rig("realman_table", "realman_sim", cfg_update=_no_overrun_brake)
-    kin, world = r[4], r[1]
+    kin, world = r.kin, r.world
     goal = _tilted_goal(kin, world, 0.4)
     after: list[str] = []
 
@@ -357,10 +350,28 @@ def test_a_lost_link_ends_the_session_and_aborts_the_wizard(rig):
     from runtime.contracts.exit_codes import ExitCode
 
     r = rig("realman_table", "realman_sim", cfg_update=_no_overrun_brake)
-    kin, world = r[4], r[1]
+    kin, world = r.kin, r.world
     goal = _tilted_goal(kin, world, 0.4)
     session, agent, wall = _session_with_wizard(r, lambda wiz, motion: wiz.move_to(goal), lose_after=60)
     outcome = session.run()
     assert outcome.code == ExitCode.RUNTIME_ERROR and outcome.reason.startswith("driver: test: the controller")
     assert agent.aborted.startswith("driver:") and agent.error is None and agent.result is None
     assert any(e.kind == "driver_lost" for e in session.p.motion.events.events)
+
+
+def test_the_wizard_on_simulated_time_sends_the_same_commands_every_run(rig):
+    """The wizard thread is a member of the SimClock (calibration/session_agent.py): it computes while simulated time
+    stands still and resumes at a tick, so two runs of one rig send the arm the identical command stream."""
+    from runtime.sim_time.session import command_digest
+
+    digests, ticks = [], []
+    for _ in range(2):
+        r = rig("realman_table", "realman_sim", image_noise=2.0, joint_noise=1e-4, seed=3)
+        built: list = []
+        result = run_wizard(r, None, WizardOptions(n_poses=6, settle_s=0.3), sessions=built)
+        assert result.outcome.report.n_samples == 6
+        arm = built[0].parts.driver.inner  # NoisyEncoders over the ClockedDriver
+        digests.append(command_digest(arm.commands))
+        ticks.append(built[0].session._loop.stats.ticks)
+    assert ticks[0] > 500 and ticks[0] == ticks[1]
+    assert digests[0] == digests[1]
