@@ -27,6 +27,7 @@ from calibration.solvers import closed_form_solutions, mount_poses
 from calibration.reach import solve_ik_dls
 from calibration.synthetic import SyntheticSetup, synthetic_samples
 from calibration.transforms import make_T, pose_error
+from runtime.robots.models import arm_spec
 
 
 def _look_at_cv(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -38,8 +39,7 @@ def _look_at_cv(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def bench_setup(model: str = "rm75b"):
-    from runtime.kinematics import ArmKinematics
-    from runtime.robots.models import arm_spec
+    from runtime.kinematics import ArmKinematics  # pinocchio: loaded once the command line is read
 
     kin = ArmKinematics.from_model(model)
     q_home = np.array(arm_spec(model).home_q)

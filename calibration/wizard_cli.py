@@ -38,7 +38,9 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from calibration.board import BoardError, BoardSpec, write_pdf, write_png
+from calibration.motion_link import ReadOnlyMotion
 from runtime.child_process import watch_lifeline
+from runtime.contracts.devices import DriverError
 from runtime.contracts.exit_codes import ExitCode
 
 
@@ -100,7 +102,7 @@ def _interrupt_startup(signum, _frame) -> None:
 def main(argv: list[str] | None = None) -> int:
     watch_lifeline()  # when a test or a supervisor started this process: die with it
     args = _parser().parse_args(argv)
-    from runtime.config.load import ConfigError, load_robot_config
+    from runtime.config.load import ConfigError, load_robot_config  # fast start: pydantic loads after --help
 
     try:
         loaded = load_robot_config(args.robot)
@@ -124,9 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     if out is None:
         return _fail(f"{loaded.path}: calibration.file is empty: pass --out FILE", ExitCode.BAD_CONFIG)
 
-    from runtime.contracts.devices import DriverError
+    # placo, pinocchio and zenoh: loaded once the YAML and the board are checked
     from runtime.app import LaunchError
-    from runtime.sim_launcher import SimLaunchError
+    from runtime.sim_launcher import SimLaunchError  # zenoh: loaded once the YAML and the board are checked
 
     main_thread = threading.current_thread() is threading.main_thread()
     if main_thread:  # installed explicitly: a background start leaves SIGINT ignored
@@ -149,13 +151,14 @@ def main(argv: list[str] | None = None) -> int:
 def _calibrate(loaded, cfg, args, out: Path, sim_board: BoardSpec, stack: ExitStack) -> int:
     """Build the stack with runtime/app.py's steps (cogact-run's order), then run the wizard as the session's
     motion source (or, --manual, read the arm while the user moves it)."""
-    from calibration.motion_link import ReadOnlyMotion
+    # scipy.optimize (calibration.refine): loaded once the YAML and the board are checked, as are those below
     from calibration.wizard import CalibrationWizard, WizardError, WizardOptions
-    from calibration.wizard_session import wizard_session
+    from calibration.wizard_session import wizard_session  # placo: the motion core
+    # placo and zenoh: the motion core and the transport
     from runtime.app import (connect_driver, open_estop, open_transport, start_camera, start_estop_sources,
                              start_simulator, stop_session_on_signals)
-    from runtime.gripper import gripper_channel
-    from runtime.kinematics import ArmKinematics
+    from runtime.gripper import gripper_channel  # pydantic: runtime.config
+    from runtime.kinematics import ArmKinematics  # pinocchio
 
     options = WizardOptions(n_poses=args.poses or cfg.calibration.poses, settle_s=cfg.calibration.settle_s,
                             manual=args.manual, overwrite=args.force, progress=not args.no_progress)
@@ -197,8 +200,6 @@ def _still(driver) -> str:
     """The arm's measured joint speed after the session's stop (it ends only once the arm is still)."""
     import numpy as np
 
-    from runtime.contracts.devices import DriverError
-
     try:
         dq = np.asarray(driver.read_state().dq, float)
     except DriverError as e:
@@ -207,8 +208,7 @@ def _still(driver) -> str:
 
 
 def _report(outcome, agent, motion, driver) -> int:
-    from calibration.wizard import WizardError
-    from runtime.contracts.devices import DriverError
+    from calibration.wizard import WizardError  # scipy.optimize (calibration.refine): loaded by _calibrate
 
     counts = motion.events.counts()
     _log(f"session ended: {outcome.reason} after {outcome.elapsed_s:.1f} s; control: {outcome.loop_summary}; "

@@ -39,6 +39,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from policy.sampler_options import sampler_options
+from runtime.child_process import watch_lifeline
 from runtime.endpoint_access import check_exposure, is_local_endpoint, is_mutual_tls
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -80,7 +82,7 @@ def load_tls_config(path: str) -> dict[str, Any]:
     """TLS settings for runtime.zenoh_session: file paths made absolute relative to the YAML's folder."""
     import yaml
 
-    from runtime.config.schema import TlsConfig
+    from runtime.config.schema import TlsConfig  # fast start: pydantic and numpy load only with --tls-config
 
     file = Path(path)
     if not file.is_file():
@@ -125,6 +127,7 @@ def openpi_address(args: argparse.Namespace) -> tuple[str, int] | None:
     allowed (the warnings of an allowed one are printed)."""
     if args.openpi_listen is None:
         return None
+    # fast start: zenoh (the policy.transport package), msgpack and websockets load only with --openpi-listen
     from policy.transport.openpi_server import check_openpi_exposure, parse_host_port
 
     host, port = parse_host_port(args.openpi_listen)
@@ -138,8 +141,9 @@ def stream_listen_context(args: argparse.Namespace, tls: dict[str, Any] | None):
     stream-tls one without --tls-config, or a network address that is not allowed (warnings printed)."""
     if args.stream_listen is None:
         return None
+    # fast start: zenoh (the policy.transport package) and numpy load only with --stream-listen
     from policy.transport.stream_frames import parse_stream_endpoint
-    from policy.transport.stream_tls import server_context
+    from policy.transport.stream_tls import server_context  # the same: only with --stream-listen
 
     scheme, host, port = parse_stream_endpoint(args.stream_listen)
     for warning in check_exposure([args.stream_listen], tls, "--stream-listen", args.allow_unauthenticated,
@@ -160,15 +164,15 @@ def load_policy(args: argparse.Namespace):  # -> Policy
         torch.set_num_threads(args.threads)
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     if args.small_model:
-        from policy.small_backbone import load_small_policy
+        from policy.small_backbone import load_small_policy  # torch: only for --small-model
 
         policy = load_small_policy(args.small_model, device=device)
     else:
-        from policy.vla.checkpoint import load_cogact
+        from policy.vla.checkpoint import load_cogact  # the 7B model's code: only for --checkpoint
 
         policy = load_cogact(args.checkpoint, tokenizer_path=args.tokenizer, device=device)
     if args.precision != "fp32":
-        from policy.inference_precision import apply_inference_precision
+        from policy.inference_precision import apply_inference_precision  # torch: loaded only when a model is served
 
         print(f"cogact-serve: precision {args.precision}: {apply_inference_precision(policy, args.precision)}",
               file=sys.stderr, flush=True)
@@ -180,15 +184,11 @@ def load_policy(args: argparse.Namespace):  # -> Policy
 
 def cli_sampler(args: argparse.Namespace) -> dict[str, Any]:
     """--cfg-scale / --ddim-steps as sampler options (policy/sampler_options.py); ValueError names a bad one."""
-    from policy.sampler_options import sampler_options
-
     return sampler_options({k: v for k, v in (("cfg_scale", args.cfg_scale), ("ddim_steps", args.ddim_steps))
                             if v is not None})
 
 
 def main(argv: list[str] | None = None) -> int:
-    from runtime.child_process import watch_lifeline
-
     watch_lifeline()  # when a test or the stack started this process: die with it
     args = parse_args(argv)
     if args.scripted and (args.cfg_scale is not None or args.ddim_steps is not None):
@@ -203,7 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"cogact-serve: {e}", file=sys.stderr)
         return 2
+    # fast start: zenoh and numpy load once the sampler options are checked (--help and exit 2 answer first)
     from policy.transport.server import PolicyServer
+    # zenoh; looked up here, where tests/policy_transport/test_openpi_server.py puts a tripwire
     from runtime.zenoh_session import open_session
 
     try:
@@ -231,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     server = openpi = stream = policy = None
     try:
-        from runtime.config.load import ConfigError
+        from runtime.config.load import ConfigError  # fast start: pydantic and yaml load once the server starts
 
         try:
             policy = load_policy_with_session(args, session)
@@ -246,6 +248,8 @@ def main(argv: list[str] | None = None) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
         if openpi_at is not None:
+            # only with --openpi-listen; looked up here, where tests/policy_transport/test_openpi_server.py
+            # puts a tripwire
             from policy.transport.openpi_server import OpenpiServer
 
             try:
@@ -254,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"cogact-serve: cannot listen on --openpi-listen {args.openpi_listen}: {e}", file=sys.stderr)
                 return 2
         if stream_at is not None:
-            from policy.transport.stream_server import StreamPolicyServer
+            from policy.transport.stream_server import StreamPolicyServer  # zenoh and numpy: only with --stream-listen
 
             try:
                 stream = StreamPolicyServer(server.serve_request, server.meta, *stream_at,
@@ -286,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
 def load_policy_with_session(args: argparse.Namespace, session):  # -> Policy
     """The scripted source subscribes to the sim state on the server's own session."""
     if args.scripted:
-        from sim_mocks.scripted_expert import scripted_policy_for_robot
+        from sim_mocks.scripted_expert import scripted_policy_for_robot  # scipy.spatial, pydantic: only for --scripted
 
         return scripted_policy_for_robot(args.scripted, session=session, sim_state_key=args.sim_state_key)
     return load_policy(args)

@@ -32,6 +32,8 @@ import logging
 import sys
 from pathlib import Path
 
+from policy.distributed.launch import RankFailure
+from policy.small_backbone import SmallPolicyConfig, build_small_policy, load_small_policy
 from policy.train import TrainConfig, train
 
 
@@ -117,8 +119,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _small_model(args: argparse.Namespace):
-    from policy.small_backbone import SmallPolicyConfig, build_small_policy, load_small_policy
-
     if args.vla is not None:
         raise ValueError("--small-model and --vla are two different models: pass one")
     if args.small_model == "new":
@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.dataset is None and (args.action_map is not None or args.image_key is not None):
             raise ValueError("--action-map and --image-key apply to --dataset")
         if args.dataset is not None:
-            from policy.lerobot_format.episode_cache import episodes_from_dataset
+            from policy.lerobot_format.episode_cache import episodes_from_dataset  # pyarrow: only for --dataset
 
             config.episodes = episodes_from_dataset(args.dataset, args.output / "lerobot_episodes", args.action_map,
                                                     args.image_key, log=logging.getLogger("cogact-train").info)
@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.image_size is not None or args.freeze_backbone or args.augment_shift or args.weights_dtype != "float32":
             raise ValueError("--image-size, --freeze-backbone, --augment-shift and --weights-dtype need --small-model")
         elif args.vla is not None:
-            from policy.vla.checkpoint import load_cogact
+            from policy.vla.checkpoint import load_cogact  # transformers, timm (the 7B model's code): only for --vla
 
             # as the reference: a checkpoint without a DiT (a VLM only) starts a new one to fine-tune
             vla = load_cogact(args.vla, tokenizer_path=args.tokenizer, device=args.device,
@@ -183,8 +183,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cogact-train: {e}", file=sys.stderr)
         return 2
     except RuntimeError as e:
-        from policy.distributed.launch import RankFailure
-
         if not isinstance(e, RankFailure):
             raise
         print(f"cogact-train: {e}", file=sys.stderr)

@@ -20,16 +20,30 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
+from drivers.cameras.factory import make_camera
+from drivers.realman.driver import RealmanDriver
+from policy.transport.stream_client import StreamPolicyClient
 from runtime.config.load import ConfigError, LoadedConfig
 from runtime.config.schema import RobotConfig
 from runtime.contracts.devices import DriverError, Gripper, RobotDriver
 from runtime.contracts.exit_codes import ExitCode
 from runtime.estop import CanEStop, EStopLatch, KeyboardEStop, ZenohEStop
+from runtime.estop_session import EStopEndpointError, estop_config_with_listen, open_estop_endpoint
 from runtime.gripper import gripper_channel
+from runtime.limits import RobotLimits
+from runtime.motion.frames import ActionFrame
+from runtime.policy_probe import PolicyNotAnswering, wait_for_policy
+from runtime.preflight import preflight
+from runtime.record_format import LogWriteError
 from runtime.session import ControlSession, format_summary
 from runtime.sim_launcher import SimLaunchError
 from runtime.stack import GripperChannel, build_session_parts
 from runtime.status_line import StatusPrinter
+from runtime.vendor_limits import arm_limits
+from runtime.viewer.attach import start_viewer
+from runtime.viewer.rerun_log import ViewerError
+from runtime.viewer.tap import combine_taps
+from sim_mocks.sim_state import SimStateSubscriber
 
 if TYPE_CHECKING:  # the parts' types, for the reader and the type checker
     from runtime.ensemble.base import Ensembler
@@ -69,6 +83,7 @@ def resolve_policy_override(cfg: RobotConfig, override: str | None) -> RobotConf
 
 def load_t_base_cam(loaded: LoadedConfig, cfg: RobotConfig, camera_serial: str, warn: Callable[[str], None]) -> np.ndarray | None:
     """The hand-eye transform the camera-frame actions go through (calibration/for_robot.py), as a LaunchError."""
+    # scipy.spatial (calibration.transforms): loaded once a session reads its hand-eye calibration
     from calibration.for_robot import HandEyeSetupError, load_t_base_cam as read_t_base_cam
 
     try:
@@ -78,16 +93,12 @@ def load_t_base_cam(loaded: LoadedConfig, cfg: RobotConfig, camera_serial: str, 
 
 
 def make_driver(cfg: RobotConfig, overrides: dict) -> RobotDriver:
-    from runtime.vendor_limits import arm_limits
-
     dcfg = cfg.driver.model_copy(update=overrides) if overrides else cfg.driver
     limits = arm_limits(cfg.robot.model)
     if dcfg.type == "realman":
-        from drivers.realman.driver import RealmanDriver
-
         return RealmanDriver(dcfg, limits, stale_after_s=cfg.watchdog.driver_silence_s)
     if dcfg.type == "franky":
-        from drivers.franka.driver import FrankaDriver
+        from drivers.franka.driver import FrankaDriver  # franky: only for a Franka arm
 
         return FrankaDriver(dcfg, limits, command_period=1.0 / cfg.rates.control_hz,
                             stale_after_s=cfg.watchdog.driver_silence_s)
@@ -98,6 +109,7 @@ def make_driver(cfg: RobotConfig, overrides: dict) -> RobotDriver:
 
 def make_policy_client(loaded: LoadedConfig, cfg: RobotConfig, zenoh_session, sim, t_base_cam, preloaded=None):
     """`preloaded`: the small_model / checkpoint model runtime.preflight already loaded (else it is loaded here)."""
+    # looked up at each call: tests/policy_transport/test_policy_probe.py replaces ZenohPolicyClient in its module
     from policy.transport.client import InProcessPolicyClient, ZenohPolicyClient, sampler_from_config, tls_settings
 
     pol = cfg.policy
@@ -106,8 +118,6 @@ def make_policy_client(loaded: LoadedConfig, cfg: RobotConfig, zenoh_session, si
     if pol.source == "remote":
         tls = tls_settings(pol.tls, loaded.resolve)  # certificate paths relative to the robot YAML
         if pol.endpoint.startswith(STREAM_POLICY_PREFIXES):
-            from policy.transport.stream_client import StreamPolicyClient
-
             return StreamPolicyClient(pol.endpoint, timeout=pol.request_timeout_s, unnorm_key=unnorm, tls=tls,
                                       sampler=sampler)
         return ZenohPolicyClient(connect=[pol.endpoint], prefix=pol.key_prefix, timeout=pol.request_timeout_s, unnorm_key=unnorm, tls=tls,
@@ -115,8 +125,8 @@ def make_policy_client(loaded: LoadedConfig, cfg: RobotConfig, zenoh_session, si
     if pol.source == "scripted":
         if sim is None:
             raise LaunchError(f"{loaded.path}: policy.source 'scripted' works only in simulation (it reads the sim's object poses)")
+        # scipy.spatial (through calibration.for_robot): only for the scripted policy
         from sim_mocks.scripted_expert import ScriptedPolicy, SimStateHistory
-        from runtime.motion.frames import ActionFrame
 
         history = SimStateHistory(zenoh_session, sim.state_key)
         frame = ActionFrame(pol.action_frame, pol.rotation, t_base_cam)
@@ -127,7 +137,7 @@ def make_policy_client(loaded: LoadedConfig, cfg: RobotConfig, zenoh_session, si
 
         torch.set_num_threads(pol.threads)  # policy.threads: the in-process model's intra-op threads
     if pol.source == "small_model":
-        from policy.small_backbone import load_small_policy
+        from policy.small_backbone import load_small_policy  # torch: only for a small model
 
         if not pol.checkpoint:
             raise LaunchError(f"{loaded.path}: policy.source 'small_model' needs policy.checkpoint (the small model file)")
@@ -135,7 +145,7 @@ def make_policy_client(loaded: LoadedConfig, cfg: RobotConfig, zenoh_session, si
         _apply_precision(model, pol.precision)
         return InProcessPolicyClient(model, unnorm_key=unnorm, timeout=pol.request_timeout_s, sampler=sampler)
     if pol.source == "checkpoint":
-        from policy.vla.checkpoint import load_cogact
+        from policy.vla.checkpoint import load_cogact  # torch and the 7B model's code: only for a checkpoint
 
         if not pol.checkpoint:
             raise LaunchError(f"{loaded.path}: policy.source 'checkpoint' needs policy.checkpoint (a released checkpoint folder)")
@@ -151,7 +161,7 @@ def _apply_precision(model, precision: str) -> None:
     """policy.precision: fp32 leaves the model as loaded; bf16 / auto as policy/inference_precision.py says."""
     if precision == "fp32":
         return
-    from policy.inference_precision import apply_inference_precision
+    from policy.inference_precision import apply_inference_precision  # torch: only for an in-process model
 
     note = apply_inference_precision(model, precision)
     print(f"policy.precision {precision}: {note}", file=sys.stderr, flush=True)
@@ -159,8 +169,6 @@ def _apply_precision(model, precision: str) -> None:
 
 def sim_task_checker(zenoh_session, sim) -> Callable[[], tuple[bool, str]]:
     """Success of the sim task, as judged by the simulator from its own state (published with the sim state)."""
-    from sim_mocks.sim_state import SimStateSubscriber
-
     sub = SimStateSubscriber(zenoh_session, sim.state_key)
 
     def check() -> tuple[bool, str]:
@@ -177,8 +185,6 @@ def sim_task_checker(zenoh_session, sim) -> Callable[[], tuple[bool, str]]:
 def session_limits(cfg: RobotConfig) -> dict[str, list[float]]:
     """The joint range and speed limits the motion core enforces (rad, rad/s), as recorded in a log's meta: the hard
     range, the final guard's (runtime/limits.py)."""
-    from runtime.limits import RobotLimits
-
     lim = RobotLimits.from_config(cfg)
     return {"q_min": lim.q_min_hard.tolist(), "q_max": lim.q_max_hard.tolist(), "dq_max": lim.v_max.tolist()}
 
@@ -195,7 +201,7 @@ def ensemble_facts(cfg: RobotConfig, ensembler: Any) -> dict[str, Any]:
 # session from the same steps, with the calibration wizard as the motion source instead of the policy.
 def start_simulator(cfg: RobotConfig, seed: int | None, sim_args: list[str], stack: ExitStack, log: Callable[[str], None]):
     """The simulator process of a sim profile (runtime/sim_launcher.py), stopped when `stack` closes."""
-    from runtime.sim_launcher import launch_sim
+    from runtime.sim_launcher import launch_sim  # looked up at each call: tests/test_preflight.py puts a tripwire
 
     log(f"starting simulator for {cfg.name} (seed {seed if seed is not None else cfg.sim.seed})")
     sim = launch_sim(cfg, seed=seed, extra_args=sim_args)
@@ -205,7 +211,7 @@ def start_simulator(cfg: RobotConfig, seed: int | None, sim_args: list[str], sta
 
 def open_transport(cfg: RobotConfig, sim, stack: ExitStack):
     """The zenoh session: the YAML's transport endpoints, plus the simulator's."""
-    from runtime.zenoh_session import open_session
+    from runtime.zenoh_session import open_session  # looked up at each call: tests/test_preflight.py puts a tripwire
 
     connect = list(cfg.transport.connect) + ([sim.zenoh_endpoint] if sim else [])
     zsession = open_session(listen=cfg.transport.listen, connect=connect)
@@ -215,8 +221,6 @@ def open_transport(cfg: RobotConfig, sim, stack: ExitStack):
 
 def start_camera(cfg: RobotConfig, zsession, stack: ExitStack, log: Callable[[str], None]):
     """The YAML's first camera, started, and its first frame (10 s to come)."""
-    from drivers.cameras.factory import make_camera
-
     camera = make_camera(cfg.cameras[0], zenoh_session=zsession)
     camera.start()
     stack.callback(camera.close)
@@ -239,8 +243,6 @@ def open_estop(cfg: RobotConfig, resolve: Callable, estop_listen: str | None, st
     a stop published during start-up holds from the first tick (runtime/estop_session.py, docs/transport.md)."""
     latch = EStopLatch()
     if cfg.estop.zenoh_key:
-        from runtime.estop_session import EStopEndpointError, estop_config_with_listen, open_estop_endpoint
-
         try:
             open_estop_endpoint(estop_config_with_listen(cfg.estop, estop_listen), resolve, latch, stack, log)
         except EStopEndpointError as e:
@@ -277,8 +279,7 @@ def stop_session_on_signals(session: ControlSession) -> None:
 def start_recorder(args, cfg: RobotConfig, instruction: str, t_base_cam: np.ndarray | None,
                    motion: MotionController, ensembler: Ensembler | None, stack: ExitStack):
     """--record: the episode log (runtime/recorder.py), with what the session enforces and ensembles with."""
-    from runtime.record_format import LogWriteError
-    from runtime.recorder import EpisodeRecorder
+    from runtime.recorder import EpisodeRecorder  # torch (through policy.normalization): only with --record
 
     try:
         recorder = EpisodeRecorder(args.record, instruction, {
@@ -302,7 +303,7 @@ def session_gripper(cfg: RobotConfig, driver: RobotDriver, sim, stack: ExitStack
     own (driver.gripper: can, which the schema ties to can_gripper), or none."""
     device: Gripper | None = driver.gripper  # None when the arm has none
     if cfg.can_gripper is not None:
-        from drivers.can_gripper.driver import CanGripper
+        from drivers.can_gripper.driver import CanGripper  # python-can: only for a CAN gripper
 
         device = CanGripper.from_config(cfg.can_gripper, sim.can_gripper_overrides if sim else None)
         device.connect()
@@ -314,8 +315,6 @@ def session_gripper(cfg: RobotConfig, driver: RobotDriver, sim, stack: ExitStack
 
 
 def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[str], None]) -> int:
-    from runtime.preflight import preflight
-
     checked = preflight(loaded, args)  # every input, before anything starts (PreflightError: exit 2)
     cfg, instruction = checked.cfg, checked.instruction
 
@@ -323,8 +322,6 @@ def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[s
 
     remote_client = None
     if cfg.policy.source == "remote":  # before anything starts: a policy that does not answer ends the run here
-        from runtime.policy_probe import PolicyNotAnswering, wait_for_policy
-
         remote_client = make_policy_client(loaded, cfg, None, None, None)
         stack.callback(remote_client.close)
         try:
@@ -355,14 +352,9 @@ def build_and_run(loaded: LoadedConfig, args, stack: ExitStack, log: Callable[[s
 
     def make_taps(motion: MotionController, ensembler: Ensembler | None) -> SessionTap | None:
         """--record and --view: the recorder and / or the viewer, at the same hand-over points (runtime/viewer/tap.py)."""
-        from runtime.viewer.tap import combine_taps
-
         if args.record:
             taps["recorder"] = start_recorder(args, cfg, instruction, t_base_cam, motion, ensembler, stack)
         if getattr(args, "view", None) is not None or getattr(args, "view_save", None) is not None:
-            from runtime.viewer.attach import start_viewer
-            from runtime.viewer.rerun_log import ViewerError
-
             try:
                 taps["viewer"] = start_viewer(cfg, t_base_cam, motion.events, args.view, args.view_save, log)
             except ViewerError as e:

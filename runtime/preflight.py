@@ -27,8 +27,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from policy.vla.tokenizer_fit import where_to_get_tokenizer
 from runtime.config.load import ConfigError, LoadedConfig
 from runtime.config.schema import RobotConfig
+from runtime.ensemble.factory import build_ensembler
+from sim_mocks.scenes.registry import scene_spec
+from sim_mocks.tasks import UnknownTaskError, parse_instruction
 
 _WORD = re.compile(r"[A-Za-z0-9]+")
 
@@ -60,7 +64,7 @@ def preflight(loaded: LoadedConfig, args: Any) -> Preflight:
 
 # ------------------------------------------------------------------------------------------------ command line
 def _apply_policy_override(loaded: LoadedConfig, override: str | None) -> RobotConfig:
-    from runtime.app import LaunchError, resolve_policy_override
+    from runtime.app import LaunchError, resolve_policy_override  # import cycle: runtime.app imports this module
 
     try:
         return resolve_policy_override(loaded.config, override)
@@ -94,9 +98,6 @@ def _check_instruction(loaded: LoadedConfig, cfg: RobotConfig, from_args: str | 
     if not _WORD.search(instruction):
         raise PreflightError(f"{where}: {instruction!r} has no words; expected a task instruction in plain language")
     if cfg.sim is not None:
-        from sim_mocks.scenes.registry import scene_spec
-        from sim_mocks.tasks import UnknownTaskError, parse_instruction
-
         objects = tuple(o.name for o in scene_spec(cfg.sim.scene).objects)
         try:
             parse_instruction(instruction, objects)
@@ -108,7 +109,7 @@ def _check_instruction(loaded: LoadedConfig, cfg: RobotConfig, from_args: str | 
 # ------------------------------------------------------------------------------------------------ calibration
 def _check_calibration(loaded: LoadedConfig, cfg: RobotConfig) -> None:
     """The hand-eye file, read and checked exactly as the session will (its warnings come later, with the camera)."""
-    from runtime.app import LaunchError, load_t_base_cam
+    from runtime.app import LaunchError, load_t_base_cam  # import cycle: runtime.app imports this module
 
     try:
         load_t_base_cam(loaded, cfg, "", lambda _warning: None)
@@ -119,7 +120,7 @@ def _check_calibration(loaded: LoadedConfig, cfg: RobotConfig) -> None:
 # ------------------------------------------------------------------------------------------------ policy
 def _load_policy(loaded: LoadedConfig, cfg: RobotConfig, override: str | None) -> Any:
     pol = cfg.policy
-    from runtime.app import REMOTE_POLICY_PREFIXES
+    from runtime.app import REMOTE_POLICY_PREFIXES  # import cycle: runtime.app imports this module
 
     overridden = bool(override) and not override.startswith(REMOTE_POLICY_PREFIXES)
     where = f"--policy {override}" if overridden else f"{loaded.path}: policy.checkpoint"
@@ -141,6 +142,7 @@ def _load_policy(loaded: LoadedConfig, cfg: RobotConfig, override: str | None) -
     else:
         policy = _checkpoint(path, where, _tokenizer_dir(loaded, cfg))
     _check_unnorm_key(loaded, cfg, policy)
+    # zenoh (the policy.transport package): loaded only once an in-process model is checked
     from policy.transport.statistics_meta import statistics_block, statistics_meta
 
     _check_ensemble(loaded, cfg, statistics_block({"statistics": statistics_meta(policy)}, pol.unnorm_key or None))
@@ -152,7 +154,7 @@ def _small_model(path: Path, where: str) -> Any:
         raise PreflightError(f"{where}: small model file {path} not found"
                              + (" (it is a folder: checkpoint:DIR loads a CogACT checkpoint folder)"
                                 if path.is_dir() else ""))
-    from policy.small_backbone import load_small_policy
+    from policy.small_backbone import load_small_policy  # torch: only for a small model
 
     try:
         return load_small_policy(path)
@@ -166,8 +168,6 @@ def _tokenizer_dir(loaded: LoadedConfig, cfg: RobotConfig) -> Path | None:
         return None
     path = loaded.resolve(cfg.policy.tokenizer)
     if not path.is_dir():
-        from policy.vla.tokenizer_fit import where_to_get_tokenizer
-
         raise PreflightError(f"{loaded.path}: policy.tokenizer: folder {path} not found; it should be "
                              + where_to_get_tokenizer())
     return path
@@ -177,7 +177,7 @@ def _checkpoint(path: Path, where: str, tokenizer: Path | None = None) -> Any:
     if not path.is_dir():
         raise PreflightError(f"{where}: checkpoint folder {path} not found"
                              + (" (it is a file: small-model:FILE loads a small model file)" if path.is_file() else ""))
-    from policy.vla.checkpoint import CheckpointError, load_cogact
+    from policy.vla.checkpoint import CheckpointError, load_cogact  # the 7B model's code: only for a checkpoint
 
     layout = ("config.json, dataset_statistics.json and checkpoints/<one>.pt as in the released CogACT "
               "checkpoints, and the Llama-2 tokenizer files in tokenizer/ or policy.tokenizer)")
@@ -193,7 +193,7 @@ def _check_unnorm_key(loaded: LoadedConfig, cfg: RobotConfig, policy: Any) -> No
     statistics = getattr(policy, "statistics", None)
     if not statistics:
         return
-    from policy.normalization import select_statistics
+    from policy.normalization import select_statistics  # torch (policy.cogact_policy): only once a model is loaded
 
     try:
         select_statistics(statistics, cfg.policy.unnorm_key or None)
@@ -204,8 +204,6 @@ def _check_unnorm_key(loaded: LoadedConfig, cfg: RobotConfig, policy: Any) -> No
 
 def _check_ensemble(loaded: LoadedConfig, cfg: RobotConfig, statistics: dict | None) -> None:
     """The ensembler build_and_run will build for an in-process policy, from the statistics its meta reports."""
-    from runtime.ensemble.factory import build_ensembler
-
     try:
         build_ensembler(cfg.policy.ensemble, cfg.rates.policy_period_s, statistics)
     except ValueError as e:

@@ -112,7 +112,7 @@ class RecordingEnsembler:
 def motion_core(cfg: RobotConfig, t_base_cam: np.ndarray | None) -> MotionController:
     """The arm's kinematics (its URDF, the YAML's TCP frame) and the motion core with the YAML's ``motion:`` tuning."""
     from runtime.kinematics import ArmKinematics  # pinocchio and placo: imported once a YAML has passed
-    from runtime.motion.controller import MotionController
+    from runtime.motion.controller import MotionController  # placo: likewise
 
     kin = ArmKinematics.from_model(cfg.robot.model, cfg.robot.tcp_frame)
     return MotionController.from_config(cfg, kin, t_base_cam)

@@ -108,14 +108,14 @@ def _type_checking_nodes(tree: ast.AST) -> set[int]:
     return out
 
 
-def test_a_local_import_in_a_part_says_why():
-    """A part imports the project at the top of the file, where its dependencies show; an import inside a function
-    (outside ``if TYPE_CHECKING:``) is there for a reason - a heavy or optional dependency, an import cycle - and
-    says so in a comment on its line or the line above. (The application layer imports lazily to start fast.)"""
+def test_a_local_import_says_why():
+    """Every file, the application layer's too, imports the project at the top of the file, where its dependencies
+    show; an import inside a function (outside ``if TYPE_CHECKING:``) is there for a reason - a heavy or optional
+    dependency, an import cycle - and says so in a comment on its line or the line above. In the application layer a
+    fast start is such a reason when the comment names what it keeps from loading (torch, placo, zenoh, ...) before
+    the command line or the YAML is checked."""
     bad = []
     for path in _sources():
-        if _is_app(path):
-            continue
         src = (ROOT / path).read_text()
         lines = src.splitlines()
         tree = ast.parse(src, path)

@@ -49,7 +49,7 @@ def _rad(a) -> str:
 
 def run_mode(host: str, mode: str, hz: float, seconds: float, amplitude: float, freq: float,
              steps: int, rdf: float) -> dict:
-    from drivers.franka.driver import FrankaDriver
+    from drivers.franka.driver import FrankaDriver  # franky: loaded once the command line is read
 
     cfg = FrankyDriver(type="franky", host=host, realtime="ignore", relative_dynamics_factor=rdf,
                        gripper="none", auto_recover=True)
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     sim = None
     host = args.host
     if host is None:
-        from sim_mocks.franka_sim.process import FrankaSimProcess
+        from sim_mocks.franka_sim.process import FrankaSimProcess  # MuJoCo and franky-sim: only without --host
 
         sim = FrankaSimProcess(camera=False)
         host = sim.start()

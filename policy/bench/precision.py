@@ -17,7 +17,7 @@ import torch
 
 from policy.action_model import ActionModel
 from policy.bench.suite import _percentiles as _ms
-from policy.inference_precision import DTYPES, resolve_inference_precision
+from policy.inference_precision import DTYPES, apply_inference_precision, resolve_inference_precision
 
 DEVIATION_INPUTS = 8
 
@@ -77,8 +77,6 @@ def bench_model_precision(model_type: str, precision: str, repeats: int, warmup:
 def bench_small_precision(policy_fp32: Any, policy_reduced: Any, precision: str, repeats: int, warmup: int,
                           device: torch.device, seed: int) -> dict[str, Any]:
     """The small model end to end; the two policies hold the same weights (the caller loads them twice)."""
-    from policy.inference_precision import apply_inference_precision
-
     apply_inference_precision(policy_reduced, precision)
     rng = np.random.default_rng(seed)
     image = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
@@ -120,7 +118,7 @@ def print_precision_rows(args: Any, device: torch.device, results: dict[str, Any
               f"{r['mean_abs_deviation']:>10.5f}", flush=True)
     results["precision"] = {"asked": args.precision, "resolved": precision, "why": why, "models": rows}
     if small_file is not None:
-        from policy.small_backbone import load_small_policy
+        from policy.small_backbone import load_small_policy  # PIL (its framing): only when a small model is timed
 
         s = bench_small_precision(load_small_policy(small_file, device=device),
                                   load_small_policy(small_file, device=device), precision, args.repeats,

@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         print("release = the reference release's sampler as measured on the project's 2-core machine (quoted, not run "
               "here); floor = fp32 Linear weights x DDIM steps / read bandwidth: every step streams all weights")
     if args.precision != "fp32":
-        from policy.bench.precision import print_precision_rows
+        from policy.bench.precision import print_precision_rows  # import cycle: it imports this module
 
         small_file = None if args.no_small else (args.small_model or (
             SHIPPED_SMALL_MODEL if SHIPPED_SMALL_MODEL.is_file() else None))

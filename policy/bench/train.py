@@ -27,7 +27,7 @@ BASELINE = "fp32, PIL per step"
 
 
 def synthetic_episodes(folder: Path, episodes: int = 3, length: int = 40, size: int = 224, seed: int = 0) -> Path:
-    from policy.episodes import Episode, save_episode
+    from policy.episodes import Episode, save_episode  # torch (through policy.normalization): loaded after --help
 
     rng = np.random.default_rng(seed)
     for i in range(episodes):
@@ -56,9 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import torch
 
-    from policy.cpu_precision import bf16_support
-    from policy.small_backbone import SmallPolicyConfig, build_small_policy
-    from policy.train import TrainConfig, TrainingRun
+    from policy.cpu_precision import bf16_support  # torch: loaded after --help
+    from policy.small_backbone import SmallPolicyConfig, build_small_policy  # torch and PIL: likewise
+    from policy.train import TrainConfig, TrainingRun  # torch: likewise
 
     for name in ("image_size", "batch_size", "steps", "repeats"):
         if getattr(args, name) < 1:

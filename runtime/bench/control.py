@@ -32,7 +32,10 @@ from pathlib import Path
 import numpy as np
 
 from runtime import child_process
+from runtime.bench.machine import load_average as averages
 from runtime.contracts import JointState
+from runtime.motion.realtime_setup import RealtimeSettings, enter_realtime, leave_realtime
+from runtime.motion.rt_loop import RealTimeLoop
 
 #: the motion core before the control tick was optimized (issue 15, item 3)
 BASELINE_COMMIT = "b52179f"
@@ -54,7 +57,7 @@ def _deltas(i: int) -> np.ndarray:
 
 
 def _controller(cfg, kin, **kw):
-    from runtime.motion.controller import MotionController
+    from runtime.motion.controller import MotionController  # placo: loaded once the command line is read
 
     t_bc = None
     if cfg.policy.action_frame == "camera":
@@ -64,7 +67,7 @@ def _controller(cfg, kin, **kw):
 
 
 def run_tracking(cfg, kin, ticks: int, control_hz: float | None = None, **kw):
-    from runtime.motion.ik import home_configuration
+    from runtime.motion.ik import home_configuration  # placo: loaded once the command line is read
 
     ctrl = _controller(cfg, kin, control_hz=control_hz, **kw)
     q = home_configuration(cfg)
@@ -81,8 +84,6 @@ def run_tracking(cfg, kin, ticks: int, control_hz: float | None = None, **kw):
 
 def load_average() -> str:
     """The 1, 5 and 15 minute load averages and the CPU count: how busy the machine was while it measured."""
-    from runtime.bench.machine import load_average as averages
-
     one, five, fifteen = averages()
     return f"load average {one:.2f} / {five:.2f} / {fifteen:.2f} (1 / 5 / 15 min) on {os.cpu_count()} CPUs"
 
@@ -202,8 +203,8 @@ def stage_table(cfg, kin, ticks: int, baseline: str | None = BASELINE_COMMIT, ro
 
 
 def filter_table(cfg, kin, n: int) -> None:
-    from runtime.motion.ik import home_configuration
-    from runtime.motion.safety_filter import FilterLimits, SafetyFilter
+    from runtime.motion.ik import home_configuration  # placo: loaded once the command line is read
+    from runtime.motion.safety_filter import FilterLimits, SafetyFilter  # scipy: likewise
 
     import warnings
 
@@ -233,8 +234,8 @@ def filter_table(cfg, kin, n: int) -> None:
 
 
 def ik_table(cfg, kin, n: int) -> None:
-    from runtime.kinematics import urdf_path
-    from runtime.motion.ik import PlacoIK, home_configuration
+    from runtime.kinematics import urdf_path  # pinocchio: loaded once the command line is read
+    from runtime.motion.ik import PlacoIK, home_configuration  # placo: likewise
 
     print(f"\n3. placo IK step, {n} solves toward a moving goal (median / p99, us)")
     q0 = home_configuration(cfg)
@@ -257,8 +258,6 @@ def ik_table(cfg, kin, n: int) -> None:
 def _busy_processes(n: int) -> list:
     """n CPU-bound processes at normal priority: the other work (simulator, policy server) sharing the cores."""
     import sys
-
-    from runtime import child_process
 
     return [child_process.spawn([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
@@ -283,9 +282,7 @@ def host_stall_probe(seconds: float, gap_s: float = 0.0005) -> str:
 
 
 def loop_table(cfg, kin, seconds: float, loads: tuple[int, ...] = (0, 2), priority: int = 80) -> None:
-    from runtime.motion.ik import home_configuration
-    from runtime.motion.realtime_setup import RealtimeSettings, enter_realtime, leave_realtime
-    from runtime.motion.rt_loop import RealTimeLoop
+    from runtime.motion.ik import home_configuration  # placo: loaded once the command line is read
 
     modes = {
         "plain": RealtimeSettings(priority=None, freeze_gc=False, switch_interval_s=None),
@@ -339,8 +336,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--stages-only", action="store_true", help="section 1 only")
     args = ap.parse_args(argv)
 
-    from runtime.config.load import load_robot_config
-    from runtime.kinematics import ArmKinematics
+    from runtime.config.load import load_robot_config  # fast start: pydantic and yaml load after --help
+    from runtime.kinematics import ArmKinematics  # pinocchio: loaded once the command line is read
 
     cfg = load_robot_config(args.robot).config
     kin = ArmKinematics.from_model(cfg.robot.model)

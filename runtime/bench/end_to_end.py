@@ -24,11 +24,12 @@ import statistics
 
 import numpy as np
 
+from runtime.contracts.exit_codes import ExitCode
+
 
 def end_to_end_rows(args: argparse.Namespace) -> list:
-    from runtime.bench.runtime_suite import Row
-    from runtime.contracts.exit_codes import ExitCode
-    from sim_mocks.inprocess_session import build_harness
+    from runtime.bench.runtime_suite import Row  # import cycle: runtime.bench.runtime_suite imports this module
+    from sim_mocks.inprocess_session import build_harness  # MuJoCo, placo and zenoh: only when these rows run
 
     h = build_harness("franka_sim", duration_s=args.e2e_seconds, camera_fps=args.camera_fps)
     h.policy.delay_s = args.infer_ms / 1000.0

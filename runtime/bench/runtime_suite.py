@@ -33,6 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from runtime import child_process
+from runtime.bench.end_to_end import add_arguments, end_to_end_rows
+from runtime.contracts import Observation
 
 TARGET_P99_MS = 2.0
 PING_KEY = "bench/ping"
@@ -74,8 +76,8 @@ class ConstantPolicy:
 
 def serve(listen: str, prefix: str, reply_size: int) -> int:
     """The server process: PolicyServer(ConstantPolicy) plus a raw ping queryable answering reply_size bytes."""
-    from policy.transport.server import PolicyServer
-    from runtime.zenoh_session import open_session
+    from policy.transport.server import PolicyServer  # zenoh: loaded once the command line is read
+    from runtime.zenoh_session import open_session  # zenoh: likewise
 
     session = open_session(listen=[listen])
     pong = bytes(reply_size)
@@ -93,17 +95,16 @@ def serve(listen: str, prefix: str, reply_size: int) -> int:
 
 
 def _reply_size() -> int:
-    from policy.transport.wire import Status, encode_reply
+    from policy.transport.wire import Status, encode_reply  # zenoh (the policy.transport package): likewise
 
     return len(encode_reply(1, Status.OK, 0, 0, 0, 0, ConstantPolicy.model_id, ConstantPolicy().chunk))
 
 
 def transport_rows(args: argparse.Namespace) -> list[Row]:
-    from policy.transport.client import ZenohPolicyClient
-    from policy.transport.wire import encode_request
-    from runtime.contracts import Observation
-    from runtime.policy_probe import wait_for_policy
-    from runtime.zenoh_session import free_tcp_port
+    from policy.transport.client import ZenohPolicyClient  # zenoh: loaded once the command line is read
+    from policy.transport.wire import encode_request  # zenoh (the policy.transport package): likewise
+    from runtime.policy_probe import wait_for_policy  # zenoh (the policy.transport package): likewise
+    from runtime.zenoh_session import free_tcp_port  # zenoh: likewise
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     prefix = "bench"
@@ -165,8 +166,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--serve", metavar="ENDPOINT", help=argparse.SUPPRESS)
     p.add_argument("--prefix", default="bench", help=argparse.SUPPRESS)
     p.add_argument("--reply-size", type=int, default=0, help=argparse.SUPPRESS)
-    from runtime.bench.end_to_end import add_arguments, end_to_end_rows
-
     add_arguments(p)
     args = p.parse_args(argv)
     if not args.no_e2e and end_to_end_rows not in END_TO_END_HOOKS:
@@ -174,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.serve:
         return serve(args.serve, args.prefix, args.reply_size)
     if not args.no_compare:
+        # import cycle: runtime.bench.transport imports this module
         from runtime.bench.transport import compare_transports, format_rows, stream_verdict
 
         compared = compare_transports(args.blocks, args.per_block, args.compare_warmup)

@@ -25,7 +25,7 @@ from runtime import child_process
 
 def _episode(job: dict) -> dict:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from runtime.sim_time.session import SimTimeOptions, SimTimeRun
+    from runtime.sim_time.session import SimTimeOptions, SimTimeRun  # placo and zenoh: loaded in the worker
 
     t_start = time.perf_counter()
     opts = SimTimeOptions(robot=job["robot"], seed=job["seed"], duration_s=job["seconds"],

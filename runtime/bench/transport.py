@@ -36,6 +36,7 @@ import numpy as np
 
 from runtime import child_process
 from runtime.bench.runtime_suite import ConstantPolicy  # the zero-time model both transport benches serve
+from runtime.contracts import Observation
 
 ROOT = Path(__file__).resolve().parents[2]
 OPENPI_PYTHON = ROOT / ".venv-openpi" / "bin" / "python"
@@ -60,7 +61,7 @@ class TransportRow:
 # ------------------------------------------------------------------------------------------------- server side
 def zenoh_config(listen: list[str], connect: list[str], shm: bool):
     """The project's session config, with zenoh's shared-memory transport on or (as the project runs) off."""
-    from runtime.zenoh_session import session_config
+    from runtime.zenoh_session import session_config  # zenoh: loaded once the command line is read
 
     conf = session_config(listen=listen, connect=connect)
     conf.insert_json5("transport/shared_memory/enabled", "true" if shm else "false")
@@ -71,7 +72,7 @@ def serve_openpi_baseline(port: int, chunk: np.ndarray, ready: threading.Event) 
     """openpi's server loop (WebsocketPolicyServer): metadata on connect, then unpack -> infer -> pack, per message."""
     from websockets.asyncio.server import serve
 
-    from policy.transport.openpi_msgpack import packb, unpackb
+    from policy.transport.openpi_msgpack import packb, unpackb  # msgpack and zenoh: only in the server process
 
     async def handler(ws) -> None:
         await ws.send(packb({"model": "openpi-baseline"}))
@@ -98,9 +99,9 @@ def serve(ports: dict[str, int]) -> int:
     """The server process: every transport at once around one ConstantPolicy."""
     import zenoh
 
-    from policy.transport.openpi_server import OpenpiServer
-    from policy.transport.server import PolicyServer
-    from policy.transport.stream_server import StreamPolicyServer
+    from policy.transport.openpi_server import OpenpiServer  # zenoh, msgpack, websockets: only in the server process
+    from policy.transport.server import PolicyServer  # zenoh: likewise
+    from policy.transport.stream_server import StreamPolicyServer  # zenoh (the policy.transport package): likewise
 
     policy = ConstantPolicy()
     plain = zenoh.open(zenoh_config([f"tcp/127.0.0.1:{ports['zenoh']}"], [], shm=False))
@@ -132,10 +133,9 @@ def run_client(kind: str, port: int, height: int, width: int) -> int:
     """A project client process in the runner protocol (see runtime/bench/openpi_runner.py)."""
     import zenoh
 
-    from policy.transport.client import ZenohPolicyClient
-    from policy.transport.stream_client import StreamPolicyClient
-    from runtime.contracts import Observation
-    from runtime.policy_probe import wait_for_policy
+    from policy.transport.client import ZenohPolicyClient  # zenoh: only in a client process
+    from policy.transport.stream_client import StreamPolicyClient  # zenoh (the policy.transport package): likewise
+    from runtime.policy_probe import wait_for_policy  # zenoh (the policy.transport package): likewise
 
     image = np.random.default_rng(0).integers(0, 256, (height, width, 3), dtype=np.uint8)
     if kind == "stream":
@@ -204,7 +204,7 @@ class Runner:
 
 def compare_transports(blocks: int, per_block: int, warmup: int, sizes=SIZES) -> list[TransportRow]:
     """Start the server and every client, run interleaved blocks at each size, return one row per transport."""
-    from runtime.zenoh_session import free_tcp_port
+    from runtime.zenoh_session import free_tcp_port  # zenoh: loaded once the command line is read
 
     if not OPENPI_PYTHON.is_file():
         raise RuntimeError(f"{OPENPI_PYTHON} not found: scripts/setup.sh makes the openpi-client environment")

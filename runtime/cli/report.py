@@ -31,7 +31,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from runtime.report.builder import NotARecording, build_report
+    from runtime.report.builder import NotARecording, build_report  # torch (runtime.recorder): loaded after --help
 
     try:
         report = build_report(args.recording, args.out, args.robot)

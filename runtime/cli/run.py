@@ -10,6 +10,7 @@ from runtime.child_process import watch_lifeline
 from runtime.config import ConfigError, load_robot_config
 from runtime.contracts.exit_codes import ExitCode
 from runtime.policy_probe import wait_seconds
+from runtime.sim_time.cli import run_sim_time
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,7 +51,7 @@ def _record_format_problem(args: argparse.Namespace, cfg) -> str | None:
     if args.sim_time:
         return (f"--record-format {args.record_format} is for real-time sessions; for simulated time use "
                 "`cogact-demos --format lerobot`")
-    from policy.lerobot_format.live import check_dataset_folder
+    from policy.lerobot_format.live import check_dataset_folder  # pyarrow: only for --record-format lerobot / both
 
     try:
         check_dataset_folder(args.record, {"policy_period_s": cfg.rates.policy_period_s,
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cogact-run: {e}", file=sys.stderr)
         return ExitCode.BAD_CONFIG
     if args.record:  # before anything starts: a folder that cannot take the recording is refused
-        from runtime.recorder import RecordFolderError, check_record_folder
+        from runtime.recorder import RecordFolderError, check_record_folder  # torch: only for --record
 
         try:
             check_record_folder(args.record)
@@ -83,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"cogact-run: {problem}", file=sys.stderr)
             return ExitCode.BAD_CONFIG
     if args.view is not None or args.view_save is not None:  # before anything starts, like --record
+        # fast start: the viewer's module (with runtime.motion.frames) loads only with --view / --view-save
         from runtime.viewer.rerun_log import ViewerError, check_view_options
 
         try:
@@ -91,10 +93,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"cogact-run: {e}", file=sys.stderr)
             return ExitCode.BAD_CONFIG
     if args.sim_time:
-        from runtime.sim_time.cli import run_sim_time
-
         return int(run_sim_time(args))
     try:
+        # placo and pinocchio: the motion core loads after the YAML and the options are checked
         from runtime.app import run_session
     except ModuleNotFoundError as e:
         if e.name == "runtime.app":

@@ -17,7 +17,7 @@ from runtime.contracts.exit_codes import ExitCode
 
 
 def next_index(folder) -> int:
-    from policy.episodes import list_episodes, EPISODE_PATTERN
+    from policy.episodes import list_episodes, EPISODE_PATTERN  # torch (policy.normalization): only to count episodes
 
     try:
         paths = list_episodes(folder)
@@ -27,9 +27,10 @@ def next_index(folder) -> int:
 
 
 def run_sim_time(args) -> int:
+    # placo, pinocchio and zenoh: cogact-run imports this module, and --help and the YAML check come before them
     from runtime.app import LaunchError
-    from runtime.sim_time.session import SimTimeOptions, SimTimeRun
-    from sim_mocks.tasks import UnknownTaskError
+    from runtime.sim_time.session import SimTimeOptions, SimTimeRun  # placo and zenoh: likewise
+    from sim_mocks.tasks import UnknownTaskError  # fast start: the scene registry loads once a sim-time run starts
 
     def log(msg: str) -> None:
         print(f"cogact-run: {msg}", file=sys.stderr, flush=True)
@@ -50,7 +51,7 @@ def run_sim_time(args) -> int:
     try:
         run = SimTimeRun(opts)
         if args.record:
-            from runtime.sim_time.episode_writer import EpisodeCollector
+            from runtime.sim_time.episode_writer import EpisodeCollector  # torch (policy.episodes): only with --record
 
             collector = opts.recorder = EpisodeCollector(run.instruction)
         with run:
@@ -61,7 +62,7 @@ def run_sim_time(args) -> int:
                 f"control {run.cfg.rates.control_hz:g} Hz, simulated latency {lat}")
             res = run.run()
             if collector is not None and len(collector):
-                from policy.episodes import save_episode
+                from policy.episodes import save_episode  # torch (through policy.normalization): only with --record
 
                 i = next_index(args.record)
                 path = save_episode(args.record, i, collector.episode({

@@ -24,6 +24,8 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from runtime.sim_time.loop import LockstepLoop
+
 INF = float("inf")
 
 
@@ -182,8 +184,6 @@ class SimClock:
 
     # ------------------------------------------------------------------------------------------------ the loop
     def make_loop(self, rate_hz: float, tick: Callable[[int, float], bool | None], **kw: Any):
-        from runtime.sim_time.loop import LockstepLoop
-
         return LockstepLoop(self, rate_hz, tick, hooks=self.tick_hooks, **kw)
 
 

@@ -35,6 +35,7 @@ from pathlib import Path
 
 from runtime import child_process
 from runtime.contracts.exit_codes import ExitCode
+from runtime.sim_time.cli import next_index
 from runtime.sim_time.episode_options import (add_episode_options, episode_option_error, report_faults,
                                               select_instructions)
 
@@ -42,9 +43,9 @@ from runtime.sim_time.episode_options import (add_episode_options, episode_optio
 def _episode(job: dict) -> dict:
     """One attempt (runs in a worker process)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from runtime.sim_time.episode_writer import EpisodeCollector
-    from runtime.sim_time.session import SimTimeOptions, SimTimeRun
-    from sim_mocks.randomize import SceneVariation
+    from runtime.sim_time.episode_writer import EpisodeCollector  # torch (policy.episodes): loaded in the worker
+    from runtime.sim_time.session import SimTimeOptions, SimTimeRun  # placo and zenoh: loaded in the worker
+    from sim_mocks.randomize import SceneVariation  # MuJoCo: loaded in the worker, after MUJOCO_GL is set
 
     variation = SceneVariation.sample(job["seed"]) if job["randomize"] else SceneVariation.none()
     collector = EpisodeCollector(job["instruction"])
@@ -87,9 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from policy.episodes import save_episode
-    from runtime.config import ConfigError, load_robot_config
-    from runtime.sim_time.cli import next_index
+    from policy.episodes import save_episode  # torch (through policy.normalization): loaded after --help
+    from runtime.config import ConfigError, load_robot_config  # fast start: pydantic and yaml load after --help
 
     def fail(msg: str) -> int:
         print(f"cogact-demos: {msg}", file=sys.stderr)
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     dataset = None
     if args.format == "lerobot":  # the dataset is opened (and checked) before any episode runs
-        from policy.lerobot_format.live import open_dataset
+        from policy.lerobot_format.live import open_dataset  # pyarrow: only for --format lerobot
 
         try:
             dataset = open_dataset(out, {"policy_period_s": cfg.rates.policy_period_s, "rotation": cfg.policy.rotation,

@@ -28,7 +28,7 @@ def episode_option_error(args: argparse.Namespace) -> str | None:
 
 def all_instructions(scene: str) -> list[str]:
     """Every instruction sim_mocks/tasks.py can check in this scene, in a fixed order."""
-    from sim_mocks.scenes.registry import scene_spec
+    from sim_mocks.scenes.registry import scene_spec  # fast start: the scene registry (xml) loads after --help
 
     objs = scene_spec(scene).objects
     blocks = [o.color for o in objs if o.kind == "block"]
@@ -44,8 +44,8 @@ def all_instructions(scene: str) -> list[str]:
 def select_instructions(spec: str, scene: str) -> list[str]:
     """--instructions: "all" or "A; B; ..." -> the list, each parsed against the scene's objects (ValueError naming
     the problem: none given, or one the scene's task checker cannot check)."""
-    from sim_mocks.scenes.registry import scene_spec
-    from sim_mocks.tasks import UnknownTaskError, parse_instruction
+    from sim_mocks.scenes.registry import scene_spec  # fast start: the scene registry (xml) loads after --help
+    from sim_mocks.tasks import UnknownTaskError, parse_instruction  # fast start: likewise
 
     if spec.strip() == "all":
         instructions = all_instructions(scene)

@@ -34,6 +34,7 @@ from runtime import child_process
 from runtime.contracts.exit_codes import ExitCode
 from runtime.sim_time.episode_options import (add_episode_options, episode_option_error, report_faults,
                                               select_instructions)
+from runtime.sim_time.eval_report import format_progress, format_table, tabulate, write_bar_chart, write_csv
 
 ENSEMBLES = ("adaptive", "temporal", "chunking", "none")
 HELD_OUT_SEED = 100_000
@@ -77,8 +78,8 @@ def _attempt(job: dict) -> dict:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
 
-    from runtime.sim_time.session import SimTimeOptions, SimTimeRun
-    from sim_mocks.randomize import SceneVariation
+    from runtime.sim_time.session import SimTimeOptions, SimTimeRun  # placo and zenoh: loaded in the worker
+    from sim_mocks.randomize import SceneVariation  # MuJoCo: loaded in the worker, after MUJOCO_GL is set
 
     torch.set_num_threads(job["threads"])  # the workers share the cores
     variation = SceneVariation.sample(job["seed"]) if job["randomize"] else SceneVariation.none()
@@ -126,7 +127,7 @@ def measure_policy_latency(robot: str, policy: str | None, instruction: str, see
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
 
-    from runtime.sim_time.session import SimTimeOptions, SimTimeRun
+    from runtime.sim_time.session import SimTimeOptions, SimTimeRun  # placo and zenoh: loaded once an episode is built
 
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
@@ -142,9 +143,8 @@ def measure_policy_latency(robot: str, policy: str | None, instruction: str, see
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from runtime.app import LaunchError, resolve_policy_override
-    from runtime.config import ConfigError, load_robot_config
-    from runtime.sim_time.eval_report import format_progress, format_table, tabulate, write_bar_chart, write_csv
+    from runtime.app import LaunchError, resolve_policy_override  # fast start: placo and zenoh load after --help
+    from runtime.config import ConfigError, load_robot_config  # fast start: pydantic and yaml load after --help
 
     def fail(msg: str) -> int:
         print(f"cogact-eval: {msg}", file=sys.stderr)

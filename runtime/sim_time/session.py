@@ -30,16 +30,21 @@ from typing import Any, Callable
 import numpy as np
 
 from drivers.mujoco_inprocess import MujocoInProcessDriver
+from policy.transport.client import InProcessPolicyClient
+from runtime.app import LaunchError, make_policy_client, resolve_policy_override
 from runtime.config import load_robot_config
 from runtime.config.schema import CameraConfig, EnsembleConfig, MujocoDriver
 from runtime.contracts import JointState, Observation
 from runtime.contracts.devices import Gripper
-from runtime.session import ControlSession, SessionOutcome
+from runtime.motion.frames import ActionFrame
+from runtime.session import ControlSession, SessionOutcome, format_summary
 from runtime.sim_time.camera import SimTimeCamera, WorldStateHistory
 from runtime.sim_time.clock import SimClock
 from runtime.sim_time.latency import SimLatencyClient, measure_latency
 from runtime.sim_time.task_progress import TaskProgress
+from runtime.stack import build_session_parts
 from runtime.status_line import StatusPrinter
+from sim_mocks.tasks import TaskChecker, parse_instruction
 
 # CogACT's input size. MuJoCo's field of view is vertical, so a square render is exactly the centre square of the
 # profile camera's wider frame (640 x 480, 640 x 576): what the models' deploy framing crops from it anyway
@@ -153,8 +158,6 @@ class SimTimeRun:
     """Builds every part for one episode (`build()` raises before anything runs) and runs it (`run()`)."""
 
     def __init__(self, opts: SimTimeOptions) -> None:
-        from runtime.app import LaunchError, resolve_policy_override
-
         self.opts = opts
         self.loaded = load_robot_config(opts.robot)
         base = resolve_policy_override(self.loaded.config, opts.policy)
@@ -186,12 +189,7 @@ class SimTimeRun:
 
     # ------------------------------------------------------------------------------------------------ build
     def build(self) -> "SimTimeRun":
-        from runtime.app import make_policy_client
-        from policy.transport.client import InProcessPolicyClient
-        from runtime.motion.frames import ActionFrame
-        from runtime.stack import build_session_parts
-        from sim_mocks.tasks import TaskChecker, parse_instruction
-        from sim_mocks.world import SimWorld
+        from sim_mocks.world import SimWorld  # MuJoCo: loaded once an episode is built
 
         cfg, opts = self.cfg, self.opts
         self.clock = clock = SimClock()
@@ -221,7 +219,7 @@ class SimTimeRun:
 
         pol = cfg.policy
         if pol.source == "scripted":
-            from sim_mocks.scripted_expert import ScriptedPolicy
+            from sim_mocks.scripted_expert import ScriptedPolicy  # scipy.spatial: only for the scripted policy
 
             frame = ActionFrame(pol.action_frame, pol.rotation, self.t_base_cam)
             policy = ScriptedPolicy(self.history, frame, cfg.rates.policy_period_s, model_id=f"scripted-simtime:{cfg.name}")
@@ -264,8 +262,6 @@ class SimTimeRun:
             self.build()
         with self.clock.member("control"):
             outcome = self.session.run()
-        from runtime.session import format_summary
-
         st = self.session._loop.stats
         return SimTimeResult(
             outcome=outcome, instruction=self.instruction, seed=self.seed, latency_s=self.latency_s,
