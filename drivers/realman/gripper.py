@@ -1,6 +1,7 @@
 """The Inspire EG2-4C2 on the RM75-B's tool port, driven through the arm controller: `RealmanDriver.gripper`.
 
-A `Gripper` (runtime/contracts/devices.py) over the arm driver's JSON/TCP link (vendor JSON protocol, drivers/realman/commands.py):
+A `Gripper` (runtime/contracts/devices.py) over the arm driver's JSON/TCP link (vendor JSON protocol,
+drivers/realman/commands.py):
 
 - `set_opening(opening)`: `set_gripper_position` at the opening's Inspire position (1..1000 of the stroke);
 - `set_opening(opening, force)`: a grasp: closing (opening < 0.5) is `set_gripper_pick` at the force's Inspire

@@ -15,9 +15,7 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
-import numpy as np
 import torch
-from PIL import Image
 from torch import Tensor, nn
 
 from policy.action_model import ActionModel

@@ -148,7 +148,8 @@ def run_wizard(rig: Rig, out, options, camera=None, say: Callable[[str], None] =
     arm = ClockedDriver(rig.world, clock, 1.0 / rig.cfg.rates.control_hz)
     arm.connect()
     clock.tick_hooks.append(arm.advance)
-    driver = NoisyEncoders(arm, rig.joint_noise, rig.seed, rig.glitch) if rig.joint_noise > 0 or len(rig.glitch) else arm
+    noisy = rig.joint_noise > 0 or len(rig.glitch) > 0
+    driver = NoisyEncoders(arm, rig.joint_noise, rig.seed, rig.glitch) if noisy else arm
     cam = ClockStampedCamera(camera or rig.camera, lambda: arm.t_state)
     kw = {} if procedure is None else {"procedure": procedure}
     built = wizard_session(rig.cfg, camera=cam, kinematics=rig.kin, out_path=out, options=options, say=say,
