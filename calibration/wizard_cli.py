@@ -151,14 +151,14 @@ def main(argv: list[str] | None = None) -> int:
 def _calibrate(loaded, cfg, args, out: Path, sim_board: BoardSpec, stack: ExitStack) -> int:
     """Build the stack with runtime/app.py's steps (cogact-run's order), then run the wizard as the session's
     motion source (or, --manual, read the arm while the user moves it)."""
-    # scipy.optimize (calibration.refine): loaded once the YAML and the board are checked, as are those below
+    # fast start: these load placo, pinocchio, zenoh and scipy.optimize (calibration.refine), which main() keeps
+    # from loading until the YAML and the board are checked; runtime.app is already imported by then
     from calibration.wizard import CalibrationWizard, WizardError, WizardOptions
-    from calibration.wizard_session import wizard_session  # placo: the motion core
-    # placo and zenoh: the motion core and the transport
-    from runtime.app import (connect_driver, open_estop, open_transport, start_camera, start_estop_sources,
-                             start_simulator, stop_session_on_signals)
-    from runtime.gripper import gripper_channel  # pydantic: runtime.config
-    from runtime.kinematics import ArmKinematics  # pinocchio
+    from calibration.wizard_session import wizard_session  # likewise
+    from runtime.app import (connect_driver, open_estop, open_transport, start_camera,  # likewise
+                             start_estop_sources, start_simulator, stop_session_on_signals)
+    from runtime.gripper import gripper_channel  # likewise
+    from runtime.kinematics import ArmKinematics  # likewise
 
     options = WizardOptions(n_poses=args.poses or cfg.calibration.poses, settle_s=cfg.calibration.settle_s,
                             manual=args.manual, overwrite=args.force, progress=not args.no_progress)
