@@ -35,13 +35,12 @@ import json
 import math
 import os
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import placo
 
 from runtime.limits import RobotLimits
-from runtime.motion.frames import rotation_angle
 from runtime.motion.vec import all_true, any_true
 from runtime.robots.models import arm_spec
 
@@ -80,14 +79,29 @@ class IKResult:
     position_error_m: float  # |p_tcp(q) - p_goal| after the step
     rotation_error_rad: float
     unreachable: bool = False  # error above tolerance and no more progress
-    at_joint_limit: bool = False  # some joint within 1e-4 rad of its (margined) limit
-    speed_limited: bool = False  # some joint moved at its velocity bound this tick
     near_singular: bool = False  # manipulability below threshold
+    #: the seed the step started from and the solver's (lower flag, upper flag, step bound) arrays: the two joint
+    #: flags below are computed from them when read (the control tick reads neither; a status display may)
+    q_seed: np.ndarray | None = field(default=None, repr=False)
+    bounds: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+
+    @property
+    def at_joint_limit(self) -> bool:
+        """Some joint within 1e-4 rad of its (margined) limit."""
+        if self.bounds is None:
+            return False
+        lo, hi, _ = self.bounds
+        return any_true((self.q <= lo) | (self.q >= hi))
+
+    @property
+    def speed_limited(self) -> bool:
+        """Some joint moved at its velocity bound this step."""
+        if self.bounds is None or self.q_seed is None:
+            return False
+        return any_true(np.abs(self.q - self.q_seed) >= self.bounds[2])
 
     @property
     def flags(self) -> tuple[str, ...]:
-        if not (self.unreachable or self.at_joint_limit or self.speed_limited or self.near_singular):
-            return ()  # the common case, without building the tuple
         names = ("unreachable", "at_joint_limit", "speed_limited", "near_singular")
         return tuple(n for n in names if getattr(self, n))
 
@@ -133,8 +147,8 @@ class PlacoIK:
         self.q_min = np.asarray(q_min, dtype=float)
         self.q_max = np.asarray(q_max, dtype=float)
         self.v_max = np.asarray(v_max, dtype=float)
-        self._step_bound = self.v_max * self.dt * 0.999  # a step this long ran into the joint speed bound
-        self._q_lo_flag, self._q_hi_flag = self.q_min + 1e-4, self.q_max - 1e-4  # at a joint limit
+        # IKResult's flags: at a joint limit (within 1e-4 rad), and a step this long ran into the joint speed bound
+        self._flag_bounds = (self.q_min + 1e-4, self.q_max - 1e-4, self.v_max * self.dt * 0.999)
         self.home_q = np.asarray(home_q, dtype=float)
         self.pos_tol = position_tolerance_m
         self.rot_tol = rotation_tolerance_rad
@@ -247,19 +261,33 @@ class PlacoIK:
             # infeasible QP (cannot happen with soft tasks unless the seed is outside the limits): stay
             self.set_q(q_seed)
             return self._result(q_seed.copy(), T_goal, q_seed, failed=True)
-        q = self.q
-        if self.step_gain < 1.0:
-            q = q_seed + self.step_gain * (q - q_seed)  # stays feasible: a convex combination of feasible points
+        if self.step_gain < 1.0:  # (reads placo's state through a view: the step makes a new array)
+            q = q_seed + self.step_gain * (self.robot.state.q[self._q_sel] - q_seed)  # stays feasible: a convex
+            # combination of feasible points
+        else:
+            q = self.q
         self.set_q(q)
         return self._result(q, T_goal, q_seed)
 
     def _result(self, q: np.ndarray, T_goal: np.ndarray, q_seed: np.ndarray, failed: bool = False) -> IKResult:
-        T = self.robot.get_T_world_frame(self.tcp_frame)
-        d = T[:3, 3] - T_goal[:3, 3]
-        ep = math.sqrt(float(d @ d))
-        er = rotation_angle(T[:3, :3] @ T_goal[:3, :3].T)
-        speed_limited = any_true(np.abs(q - q_seed) >= self._step_bound)
-        at_limit = any_true((q <= self._q_lo_flag) | (q >= self._q_hi_flag))
+        # the pose errors in Python floats (one tolist per pose: on 3-vectors and 3x3 blocks a numpy call costs
+        # more than its arithmetic); the rotation error is rotation_angle(R R_goal^T), its trace and vee written out
+        (a00, a01, a02, px), (a10, a11, a12, py), (a20, a21, a22, pz), _ = (
+            self.robot.get_T_world_frame(self.tcp_frame).tolist())
+        (b00, b01, b02, gx), (b10, b11, b12, gy), (b20, b21, b22, gz), _ = T_goal.tolist()
+        ep = math.sqrt((px - gx) ** 2 + (py - gy) ** 2 + (pz - gz) ** 2)
+        # E = R R_goal^T: E_ij = row i of R . row j of R_goal
+        e00 = a00 * b00 + a01 * b01 + a02 * b02
+        e11 = a10 * b10 + a11 * b11 + a12 * b12
+        e22 = a20 * b20 + a21 * b21 + a22 * b22
+        e01 = a00 * b10 + a01 * b11 + a02 * b12
+        e10 = a10 * b00 + a11 * b01 + a12 * b02
+        e02 = a00 * b20 + a01 * b21 + a02 * b22
+        e20 = a20 * b00 + a21 * b01 + a22 * b02
+        e12 = a10 * b20 + a11 * b21 + a12 * b22
+        e21 = a20 * b10 + a21 * b11 + a22 * b12
+        er = math.atan2(0.5 * math.sqrt((e21 - e12) ** 2 + (e02 - e20) ** 2 + (e10 - e01) ** 2),
+                        (e00 + e11 + e22 - 1.0) * 0.5)
         far = ep > self.pos_tol or er > self.rot_tol
         # stalled: the error has not dropped by PROGRESS_M for STALL_TICKS solves in a row
         err = ep + 0.1 * er
@@ -273,13 +301,13 @@ class PlacoIK:
         w = math.sqrt(max(float(_det(J @ J.T)), 0.0))  # Yoshikawa manipulability sqrt(det(J J^T))
         self.manipulability = w
         return IKResult(
-            q=np.asarray(q, dtype=float),  # already a fresh array (the step, or a copy of the seed)
+            q=q,  # already a fresh array (the step, or a copy of the seed)
             position_error_m=ep,
             rotation_error_rad=er,
             unreachable=bool(failed or (far and stalled)),
-            at_joint_limit=at_limit,
-            speed_limited=speed_limited,
             near_singular=w < self.singular_w,
+            q_seed=q_seed,
+            bounds=self._flag_bounds,
         )
 
     @classmethod
