@@ -2,7 +2,7 @@
 
     cogact-demos --robot realman_sim --out DIR [--episodes 100] [--seed 0] [--instructions all | "TEXT; TEXT"]
                  [--workers 2] [--max-seconds 45] [--latency-ms 50] [--image-size 224] [--no-randomize] [--append]
-                 [--format npz | lerobot]
+                 [--format npz | lerobot] [--learner small-model:FILE]
 
 Episode i (i = 0 .. episodes-1) uses scene seed `seed + i` (the layout of 4 blocks, 2 plates, 2 cups and a basket)
 and instruction i mod n of the list, so every instruction gets its share; `all` is every instruction the scenes
@@ -21,6 +21,12 @@ at DIR instead (policy/lerobot_format: the action, the camera as an H.264 video,
 `cogact-train --dataset DIR` and LeRobot read), each added as it arrives. DIR/demos.json lists every attempt (seed,
 instruction, success, steps, simulated seconds, variation) and the expert's own success rate, overall and per
 instruction, which is also printed. Episodes run in --workers processes at once, with a progress bar.
+
+With --learner SPEC (a learned policy, as cogact-run's --policy takes it) the command collects DAgger data instead
+(runtime/sim_time/expert_labels.py): the learned policy drives the arm, the scripted expert labels every step with
+the action it would have taken from the same observation, and every episode is kept whatever the learner did (the
+labels are the expert's); the success rate printed and logged is the learner's. cogact-train fine-tunes on these
+episodes together with the expert's own.
 """
 
 from __future__ import annotations
@@ -48,24 +54,29 @@ def _episode(job: dict) -> dict:
     from sim_mocks.randomize import SceneVariation  # MuJoCo: loaded in the worker, after MUJOCO_GL is set
 
     variation = SceneVariation.sample(job["seed"]) if job["randomize"] else SceneVariation.none()
-    collector = EpisodeCollector(job["instruction"])
+    learner = job.get("learner")
     opts = SimTimeOptions(robot=job["robot"], instruction=job["instruction"], seed=job["seed"],
-                          duration_s=job["max_seconds"], latency_s=job["latency_s"], policy="scripted",
-                          width=job["size"], height=job["size"], recorder=collector, prepare_world=variation.apply)
+                          duration_s=job["max_seconds"], latency_s=job["latency_s"], policy=learner or "scripted",
+                          width=job["size"], height=job["size"], prepare_world=variation.apply,
+                          expert_labels=learner is not None)
     t0 = time.perf_counter()
     with SimTimeRun(opts) as run:
+        collector = opts.recorder = EpisodeCollector(
+            job["instruction"], label_period_s=run.cfg.rates.policy_period_s if learner else None)
         res = run.run()
         success = bool(res.outcome.task_success)
         row = {"index": job["index"], "seed": job["seed"], "instruction": job["instruction"], "success": success,
                "steps": len(collector), "sim_s": round(res.sim_s, 3), "wall_s": round(time.perf_counter() - t0, 2),
                "end": res.outcome.reason, "exit_code": int(res.outcome.code), "variation": variation.as_dict()}
         episode = None
-        if success and len(collector):
+        if (success or learner) and len(collector):
             episode = collector.episode({
                 "robot": run.cfg.name, "seed": job["seed"], "action_frame": run.cfg.policy.action_frame,
                 "rotation": run.cfg.policy.rotation, "action_period_s": run.cfg.rates.policy_period_s,
                 "control_hz": run.cfg.rates.control_hz, "latency_s": run.latency_s, "sim_time": True,
-                "source": "scripted expert through the runtime (cogact-demos)",
+                "source": "scripted expert through the runtime (cogact-demos)" if not learner else
+                          f"{learner} driving, scripted expert labels (cogact-demos --learner, DAgger)",
+                "learner_success": success if learner else None,
                 "T_base_cam": None if run.t_base_cam is None else run.t_base_cam.tolist(),
                 "T_base_cam_true": run.t_base_cam_true.tolist(), "variation": variation.as_dict(),
                 "image_size": [job["size"], job["size"]]})
@@ -83,6 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--append", action="store_true", help="add to a folder that already holds episodes")
     p.add_argument("--format", choices=("npz", "lerobot"), default="npz",
                    help="episode_NNNN.npz files (default), or a LeRobotDataset v3.0 rooted at --out")
+    p.add_argument("--learner", default=None, metavar="SPEC",
+                   help="DAgger: this learned policy (small-model:FILE, checkpoint:DIR) drives and the expert labels "
+                        "every step; every episode is kept")
     return p
 
 
@@ -104,6 +118,17 @@ def main(argv: list[str] | None = None) -> int:
     problem = episode_option_error(args)
     if problem:
         return fail(problem)
+    if args.learner is not None:
+        from runtime.app import LaunchError, resolve_policy_override  # the --policy parser; after the YAML check
+
+        try:
+            learner = resolve_policy_override(cfg, args.learner).policy
+        except LaunchError as e:
+            return fail(f"--learner: {e}")
+        if learner.source == "scripted":
+            return fail("--learner: the scripted expert labels the episodes; name a learned policy to drive them")
+        if learner.source in ("small_model", "checkpoint") and not Path(learner.checkpoint).exists():
+            return fail(f"--learner {args.learner}: {learner.checkpoint} does not exist")
     try:
         instructions = select_instructions(args.instructions, cfg.sim.scene)
     except ValueError as e:
@@ -136,7 +161,8 @@ def main(argv: list[str] | None = None) -> int:
 
     jobs = [{"index": i, "seed": args.seed + i, "instruction": instructions[i % len(instructions)],
              "robot": args.robot, "max_seconds": args.max_seconds, "latency_s": args.latency_ms / 1e3,
-             "size": args.image_size, "randomize": not args.no_randomize} for i in range(args.episodes)]
+             "size": args.image_size, "randomize": not args.no_randomize, "learner": args.learner}
+            for i in range(args.episodes)]
     print(f"cogact-demos: {args.episodes} attempts on {cfg.name} ({len(instructions)} instructions, seeds "
           f"{args.seed}..{args.seed + args.episodes - 1}, {args.workers} processes) -> {out}", file=sys.stderr)
     rows: list[dict] = []
@@ -158,14 +184,16 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
             sim_total += row["sim_s"]
             bar.update(1)
-            bar.set_postfix(kept=kept, success=f"{100 * kept / len(rows):.0f}%",
+            bar.set_postfix(kept=kept, success=f"{100 * sum(r['success'] for r in rows) / len(rows):.0f}%",
                             speed=f"{sim_total / (time.perf_counter() - t0):.1f}x")
     wall = time.perf_counter() - t0
     per: dict[str, list[bool]] = defaultdict(list)
     for r in rows:
         per[r["instruction"]].append(r["success"])
     summary = {
-        "robot": cfg.name, "episodes": len(rows), "kept": kept, "expert_success_rate": kept / len(rows),
+        "robot": cfg.name, "episodes": len(rows), "kept": kept, "learner": args.learner,
+        "expert_success_rate": None if args.learner else kept / len(rows),
+        "learner_success_rate": sum(r["success"] for r in rows) / len(rows) if args.learner else None,
         "per_instruction": {k: {"attempts": len(v), "successes": sum(v)} for k, v in per.items()},
         "seeds": [args.seed, args.seed + args.episodes - 1], "latency_ms": args.latency_ms,
         "image_size": args.image_size, "randomize": not args.no_randomize, "simulated_s": round(sim_total, 1),
@@ -173,7 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     log = out / ("demos.json" if not args.append else f"demos_{first:04d}.json")
     log.write_text(json.dumps(summary, indent=1))
-    print(f"expert success: {kept}/{len(rows)} = {100 * kept / len(rows):.1f} % "
+    wins = sum(r["success"] for r in rows)
+    who = f"learner ({args.learner}, expert labels)" if args.learner else "expert"
+    print(f"{who} success: {wins}/{len(rows)} = {100 * wins / len(rows):.1f} % "
           f"({sim_total:.0f} simulated s in {wall:.0f} s wall = {sim_total / wall:.1f}x real time)", file=sys.stderr)
     for k, v in per.items():
         print(f"  {sum(v):3d}/{len(v):<3d} {k}", file=sys.stderr)

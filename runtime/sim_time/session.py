@@ -120,6 +120,8 @@ class SimTimeOptions:
     recorder: Any = None  # the session's recorder interface (state, command, action, target, frame), e.g. demos
     prepare_world: Callable[[Any], np.ndarray | None] | None = None  # edits the SimWorld before the run; returns
     # the T_base_cam the runtime believes (a hand-eye calibration error), None: the ground truth
+    expert_labels: bool = False  # DAgger: the scripted expert labels every observation of the (learned) policy for
+    # the recorder's expert_chunk (runtime/sim_time/expert_labels.py)
 
 
 @dataclass
@@ -218,12 +220,11 @@ class SimTimeRun:
         self.closers.append(camera.close)
 
         pol = cfg.policy
+        if opts.expert_labels and (pol.source == "scripted" or not hasattr(opts.recorder, "expert_chunk")):
+            raise LaunchError("expert labels need a learned policy to label (not the scripted one) and a recorder "
+                              "that takes them (EpisodeCollector with label_period_s)")
         if pol.source == "scripted":
-            from sim_mocks.scripted_expert import ScriptedPolicy  # scipy.spatial: only for the scripted policy
-
-            frame = ActionFrame(pol.action_frame, pol.rotation, self.t_base_cam)
-            policy = ScriptedPolicy(self.history, frame, cfg.rates.policy_period_s, model_id=f"scripted-simtime:{cfg.name}")
-            inner = InProcessPolicyClient(policy, unnorm_key=pol.unnorm_key or None)
+            inner = InProcessPolicyClient(self._expert(), unnorm_key=pol.unnorm_key or None)
         else:
             import torch
 
@@ -237,6 +238,10 @@ class SimTimeRun:
         if latency is None:
             first = camera.grab()
             latency, self.measured_latency_s = measure_latency(inner, Observation(first.image, first.t, self.instruction))
+        if opts.expert_labels:  # after the latency measurement: the expert labels the episode's requests only
+            from runtime.sim_time.expert_labels import ExpertLabelClient  # light; only for DAgger episodes
+
+            inner = ExpertLabelClient(inner, self._expert(), opts.recorder.expert_chunk)
         client = SimLatencyClient(inner, clock, latency, needs_images=pol.source != "scripted")
         self.closers.append(client.close)
         client.timeout = pol.request_timeout_s
@@ -255,6 +260,14 @@ class SimTimeRun:
                                       status=StatusPrinter(enabled=opts.status), clock=clock)
         self._built = True
         return self
+
+    def _expert(self):
+        """The scripted expert on this episode's world history, in the policy's action frame and convention."""
+        from sim_mocks.scripted_expert import ScriptedPolicy  # scipy.spatial: only for the scripted policy
+
+        cfg = self.cfg
+        frame = ActionFrame(cfg.policy.action_frame, cfg.policy.rotation, self.t_base_cam)
+        return ScriptedPolicy(self.history, frame, cfg.rates.policy_period_s, model_id=f"scripted-simtime:{cfg.name}")
 
     # ------------------------------------------------------------------------------------------------ run
     def run(self) -> SimTimeResult:
