@@ -110,12 +110,15 @@ class ArmKinematics:
         self._place_tcps(Q, P, 0)
         return P
 
-    def pose_and_tcp_positions(self, Q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def pose_and_tcp_positions(self, Q, checked: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(T, J, P)``: ``fk_and_jacobian(Q[0])`` and ``tcp_positions(Q)``, with one check of Q and one kinematics
-        pass per row (a path of configurations of which the first also needs its Jacobian)."""
-        Q = self._check_rows(Q)
-        if Q.shape[0] == 0:
-            raise ValueError("Q needs at least one row")
+        pass per row (a path of configurations of which the first also needs its Jacobian). ``checked``: the caller
+        has itself established that Q is an (m >= 1, 7) float64 array of finite numbers (the stop check's joint-range
+        test, which no NaN passes, comes first), so the check is not repeated."""
+        if not checked:
+            Q = self._check_rows(Q)
+            if Q.shape[0] == 0:
+                raise ValueError("Q needs at least one row")
         jac = pin.computeFrameJacobian(self.model, self.data, Q[0], self._tcp_id, pin.LOCAL_WORLD_ALIGNED)
         T = pin.updateFramePlacement(self.model, self.data, self._tcp_id).homogeneous
         P = np.empty((Q.shape[0], 3))

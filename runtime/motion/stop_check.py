@@ -47,6 +47,7 @@ class StopCheck:
         rows = 1 + len(samples)
         self._q_min_rows, self._q_max_rows = np.tile(self.q_min, (rows, 1)), np.tile(self.q_max, (rows, 1))
         self._box_min_rows, self._box_max_rows = np.tile(self.box_min, (rows, 1)), np.tile(self.box_max, (rows, 1))
+        self._Q = np.empty((rows, n))  # the rows a moving command's check tests, written in place each check
         self._otg = Ruckig(n, float(dt))
         self._traj = Trajectory(n)
         inp = self._inp = InputParameter(n)
@@ -72,7 +73,8 @@ class StopCheck:
 
     def _tcps(self, Q: np.ndarray) -> np.ndarray:
         """TCP positions of the rows of Q; row 0 (the command) with its Jacobian, kept for ``kinematics_of``."""
-        T, J, P = self.kin.pose_and_tcp_positions(Q)
+        # _poses_ok's joint-range test, which no NaN passes, came first: only the dtype is left to check
+        T, J, P = self.kin.pose_and_tcp_positions(Q, checked=Q.dtype == np.float64)
         self._command_pose = (Q[0].copy(), T, J)
         return P
 
@@ -122,7 +124,10 @@ class StopCheck:
             return "no brake trajectory from this state" + (f" ({res})" if res is not None else "")
         T = self._traj.duration
         at = self._traj.at_time
-        Q = np.array([q] + [at(s * T)[0] for s in self.samples])  # row 0: the command, then the brake's samples
+        Q = self._Q  # row 0: the command, then the brake's samples
+        Q[0] = q
+        for r, s in enumerate(self.samples, 1):
+            Q[r] = at(s * T)[0]
         bad = self._poses_ok(Q)
         if bad is None:
             return None

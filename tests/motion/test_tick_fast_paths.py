@@ -200,6 +200,8 @@ def test_tcp_positions_are_fk_row_by_row(configs, kinematics, robot):
     T, J, P2 = kin.pose_and_tcp_positions(Q)
     T0, J0 = kin.fk_and_jacobian(Q[0])
     assert np.array_equal(T, T0) and np.array_equal(J, J0) and np.array_equal(P2, P)
+    T3, J3, P3 = kin.pose_and_tcp_positions(Q, checked=True)  # the stop check's call: the same numbers, unchecked
+    assert np.array_equal(T3, T0) and np.array_equal(J3, J0) and np.array_equal(P3, P)
     Q[2, 3] = np.nan
     with pytest.raises(ValueError, match="finite"):
         kin.tcp_positions(Q)
