@@ -384,10 +384,8 @@ class MotionController:
 
     def _goal(self, t: float) -> np.ndarray:
         """2. The Cartesian goal at t, interpolated toward the target (one 4x4 array, reused)."""
-        p, R = self.interp.at(t)
         T = self._T_goal
-        T[:3, :3] = R
-        T[:3, 3] = p
+        self.interp.write_at(t, T)
         return T
 
     def _ik(self, T_goal: np.ndarray, t: float) -> None:

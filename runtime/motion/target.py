@@ -19,6 +19,7 @@ The interpolator spreads one step over the policy period: ``p(s) = p0 + s (p1 - 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -163,6 +164,10 @@ class PoseInterpolator:
         self._wx, self._wy, self._wz = self._w.tolist()  # for at(): s * w as three float products
         self._t0 = float(t0)
         self._T = max(float(duration), 1e-6)
+        # write_at's operands as Python floats: on 3-vectors and 3x3 matrices a numpy call costs more than its sums
+        self._R0_rows = self._R0.tolist()
+        self._p0_xyz, self._dp_xyz = self._p0.tolist(), self._dp.tolist()
+        self._end_rows = np.hstack([self._R1, self._p1[:, None]])
 
     def fraction(self, t: float) -> float:
         s = (t - self._t0) / self._T
@@ -174,6 +179,39 @@ class PoseInterpolator:
         if s >= 1.0:
             return self._p1, self._R1
         return self._p0 + s * self._dp, rotvec_xyz_to_matrix(s * self._wx, s * self._wy, s * self._wz) @ self._R0
+
+    def write_at(self, t: float, T: np.ndarray) -> None:
+        """``at(t)`` written into the top three rows of the 4x4 ``T`` (its last row is left as it is): the control
+        tick's goal, in one assignment. The rotation is ``K(s w) R0`` with Rodrigues' ``K = I + a W + b W^2``
+        (rotvec_xyz_to_matrix's ``a``, ``b``, ``W = [s w]_x``) expanded through ``W^2 = w w^T - |w|^2 I``."""
+        s = self.fraction(t)
+        if s >= 1.0:
+            T[:3] = self._end_rows
+            return
+        wx, wy, wz = s * self._wx, s * self._wy, s * self._wz
+        xx, yy, zz = wx * wx, wy * wy, wz * wz
+        t2 = xx + yy + zz
+        if t2 < 1e-8:
+            a = 1.0 - t2 / 6.0
+            b = 0.5 - t2 / 24.0
+        else:
+            th = math.sqrt(t2)
+            a = math.sin(th) / th
+            b = (1.0 - math.cos(th)) / t2
+        bxy, bxz, byz = b * wx * wy, b * wx * wz, b * wy * wz
+        k00, k01, k02 = 1.0 - b * (yy + zz), bxy - a * wz, bxz + a * wy
+        k10, k11, k12 = bxy + a * wz, 1.0 - b * (xx + zz), byz - a * wx
+        k20, k21, k22 = bxz - a * wy, byz + a * wx, 1.0 - b * (xx + yy)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._R0_rows
+        (px, py, pz), (dx, dy, dz) = self._p0_xyz, self._dp_xyz
+        T[:3] = (
+            (k00 * r00 + k01 * r10 + k02 * r20, k00 * r01 + k01 * r11 + k02 * r21, k00 * r02 + k01 * r12 + k02 * r22,
+             px + s * dx),
+            (k10 * r00 + k11 * r10 + k12 * r20, k10 * r01 + k11 * r11 + k12 * r21, k10 * r02 + k11 * r12 + k12 * r22,
+             py + s * dy),
+            (k20 * r00 + k21 * r10 + k22 * r20, k20 * r01 + k21 * r11 + k22 * r21, k20 * r02 + k21 * r12 + k22 * r22,
+             pz + s * dz),
+        )
 
     @property
     def end(self) -> tuple[np.ndarray, np.ndarray]:

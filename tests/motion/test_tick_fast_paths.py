@@ -8,7 +8,9 @@
 * the smoother's released-joint mask cache always leaves ruckig with the newest mask;
 * ``ArmKinematics.tcp_positions`` is ``fk(q)[:3, 3]`` row by row (``pose_and_tcp_positions`` adds row 0's
   ``fk_and_jacobian``), and rejects what ``fk`` rejects;
-* the IK's skipped kinematics pass (a seed where its robot already stands) changes no step;
+* the IK's skipped kinematics pass (a seed where its robot already stands) changes no step, and its pose errors in
+  Python floats are ``pose_error``'s;
+* the tick's goal, ``PoseInterpolator.write_at`` (Rodrigues in Python floats), is ``at`` to rounding;
 * the stage timer's once-per-tick record keeps every stage's samples, and the mask helpers are ``any`` / ``all``.
 """
 
@@ -19,10 +21,12 @@ import pytest
 
 from runtime.contracts import JointCommand, JointState
 from runtime.motion.controller import MotionController
+from runtime.motion.frames import rotvec_to_matrix
 from runtime.motion.guard import FinalGuard
 from runtime.motion.ik import home_configuration
 from runtime.motion.safety_filter import FilterLimits, SafetyFilter
 from runtime.motion.smoothing import JointSmoother
+from runtime.motion.target import PoseInterpolator, pose_error
 from runtime.motion.timing import StageTimer
 
 ROBOTS = ("franka_sim", "realman_sim")
@@ -265,3 +269,39 @@ def test_vector_helpers_are_any_and_all():
     M = rng.random((6, 7)) > 0.5
     for view in (M[::2], M[:, 1:4], M.T):
         assert any_true(view) == bool(view.any()) and all_true(view) == bool(view.all())
+
+
+def test_the_ticks_goal_is_the_interpolated_pose():
+    rng = np.random.default_rng(11)
+    ip = PoseInterpolator()
+    for _ in range(300):
+        R0 = rotvec_to_matrix(rng.normal(size=3))
+        R1 = rotvec_to_matrix(rng.normal(size=3) * 10.0 ** rng.uniform(-7, 0.45))  # below and above the Taylor cut
+        ip.start(rng.normal(size=3), R0, rng.normal(size=3), R1, 1.0, 0.2)
+        for t in (0.9, 1.0, 1.07, 1.2 - 1e-12, 1.2, 1.5):
+            T = np.full((4, 4), 7.0)
+            ip.write_at(t, T)
+            p, R = ip.at(t)
+            assert np.allclose(T[:3, :3], R, rtol=0, atol=1e-14) and np.allclose(T[:3, 3], p, rtol=0, atol=1e-14)
+            assert (T[3] == 7.0).all()  # the last row is the caller's
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_the_ik_pose_errors_are_pose_error(configs, robot):
+    from runtime.kinematics import urdf_path
+    from runtime.motion.ik import PlacoIK
+
+    cfg = configs[robot]
+    ik = PlacoIK.from_config(cfg, urdf_path(cfg.robot.model), 0.01)
+    q0 = home_configuration(cfg)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        T_goal = ik.robot.get_T_world_frame(ik.tcp_frame).copy()
+        T_goal[:3, 3] += rng.normal(size=3) * 0.05
+        T_goal[:3, :3] = T_goal[:3, :3] @ rotvec_to_matrix(rng.normal(size=3) * 0.3)
+        res = ik.solve(T_goal, q0)
+        T = ik.robot.get_T_world_frame(ik.tcp_frame)
+        ep, er = pose_error(T[:3, 3], T[:3, :3], T_goal[:3, 3], T_goal[:3, :3])
+        assert abs(res.position_error_m - ep) < 1e-12 and abs(res.rotation_error_rad - er) < 1e-9
+        assert res.flags == tuple(n for n in ("unreachable", "at_joint_limit", "speed_limited", "near_singular")
+                                  if getattr(res, n))
