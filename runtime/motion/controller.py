@@ -56,7 +56,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -97,7 +97,7 @@ DELTA_NAMES = ("dx", "dy", "dz", "r1", "r2", "r3")
 class ControllerStatus:
     mode: Mode = Mode.HOLDING
     reason: str = ""  # why the last hold / brake / stop happened
-    ik_flags: tuple[str, ...] = ()
+    ik_result: IKResult | None = field(default=None, repr=False)  # the last IK step (ik_flags reads its flags)
     ik_position_error_m: float = 0.0
     ik_rotation_error_rad: float = 0.0
     filter_active: bool = False
@@ -105,6 +105,11 @@ class ControllerStatus:
     actions: int = 0
     estop_latched: bool = False
     last_command_t: float = float("nan")
+
+    @property
+    def ik_flags(self) -> tuple[str, ...]:
+        """The last IK step's flags (IKResult.flags), computed when read: the tick itself needs none of them."""
+        return () if self.ik_result is None else self.ik_result.flags
 
 
 class MotionController:
@@ -394,7 +399,7 @@ class MotionController:
         res: IKResult = self.ik.solve(T_goal, self.q_ref)
         self._v_des = (res.q - self.q_ref) * (1.0 / (self.dt * self.ik_every))
         st = self.status
-        st.ik_flags = res.flags
+        st.ik_result = res
         st.ik_position_error_m = res.position_error_m
         st.ik_rotation_error_rad = res.rotation_error_rad
         if (res.unreachable or self._streaks) and self._rises("ik_unreachable", res.unreachable):
