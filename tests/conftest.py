@@ -1,5 +1,6 @@
 """Test-wide settings: offscreen MuJoCo rendering through EGL (no display here or in CI), no Triton beside it
-(policy/no_triton.py), and no process outlives the test that started it.
+(policy/no_triton.py), hypothesis without deadlines, randomness or an example database (below), and no process
+outlives the test that started it.
 
 The guard: a process started during a test (a descendant of pytest, or an orphan of one: tests/process_guard.py)
 that is still alive LEFTOVER_GRACE_S after the test's teardown fails the test, and is killed so the next test is not
@@ -11,8 +12,15 @@ a test (connecting franky used to leave the main thread at SCHED_FIFO 99, and ev
 import os
 
 import pytest
+from hypothesis import settings as hypothesis_settings
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+# property tests check properties, not speed: no per-example deadline (hypothesis' 200 ms default failed them on a
+# machine busy with other work), the same examples on every run (a suite that does not depend on luck), and no
+# example database written into the checkout (.hypothesis/: a test run leaves nothing behind)
+hypothesis_settings.register_profile("cogact", deadline=None, derandomize=True, database=None)
+hypothesis_settings.load_profile("cogact")
 
 from policy.no_triton import keep_triton_out_of_this_process  # noqa: E402
 from tests import process_guard  # noqa: E402
