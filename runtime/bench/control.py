@@ -41,6 +41,8 @@ from runtime.motion.rt_loop import RealTimeLoop
 BASELINE_COMMIT = "b52179f"
 #: the whole tick (IK every tick) at BASELINE_COMMIT as issue 15 recorded it, on both sim arms
 BASELINE_RECORDED = "tick median 143-147 us, p99 238-247 us (franka_sim and realman_sim, IK every tick)"
+#: the middles of those ranges (median, p99; us): the scale issue 15's targets (median < 100, p99 < 250) were set on
+BASELINE_RECORDED_TICK_US = (145.0, 242.5)
 STAGE_NAMES = ("frames", "target", "ik", "filter", "ruckig", "stop_check", "guard", "tick")
 
 
@@ -143,6 +145,17 @@ def _ratio(new: np.ndarray, base: np.ndarray) -> str:
     return f"x{np.median(new) / np.median(base):5.2f} / x{np.percentile(new, 99) / np.percentile(base, 99):5.2f}"
 
 
+def recorded_scale(now: np.ndarray, before: np.ndarray, baseline: str) -> str:
+    """The whole tick's median and p99 carried over to the machine issue 15 measured the baseline on: this run's
+    ratio to the same-run baseline times the recorded baseline (a machine that runs the baseline slower runs
+    everything slower; the targets were set against the recorded figures)."""
+    med, p99 = np.median(before), np.percentile(before, 99)
+    r_med, r_p99 = np.median(now) / med, np.percentile(now, 99) / p99
+    rec_med, rec_p99 = BASELINE_RECORDED_TICK_US
+    return (f"on the recorded machine's scale: tick median {r_med * rec_med:.0f} us, p99 {r_p99 * rec_p99:.0f} us "
+            f"(= ratio x {rec_med:g} / {rec_p99:g}; this machine ran {baseline[:8]} at {med:.0f} / {p99:.0f} us)")
+
+
 def _row(ik_every: int | str, code: str, cells, note: str = "") -> None:
     print(f"   {ik_every!s:>8} {code:<8}" + "".join(f"{c:>19}" for c in cells) + (f"   {note}" if note else ""))
 
@@ -190,6 +203,7 @@ def stage_table(cfg, kin, ticks: int, baseline: str | None = BASELINE_COMMIT, ro
     if tree:
         _row(1, "ratio", [_ratio(now[n], before[n]) for n in STAGE_NAMES], "now / before (median / p99)")
         print(f"   (IK every tick: {runs} runs of {ticks} ticks on each motion core, alternating)")
+        print("   " + recorded_scale(now["tick"], before["tick"], baseline))
     else:
         print(f"   (no same-run baseline: {why_not})")
     print(f"   {BASELINE_COMMIT} as recorded in issue 15: {BASELINE_RECORDED}")
