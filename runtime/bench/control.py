@@ -203,7 +203,8 @@ def stage_table(cfg, kin, ticks: int, baseline: str | None = BASELINE_COMMIT, ro
     if tree:
         _row(1, "ratio", [_ratio(now[n], before[n]) for n in STAGE_NAMES], "now / before (median / p99)")
         print(f"   (IK every tick: {runs} runs of {ticks} ticks on each motion core, alternating)")
-        print("   " + recorded_scale(now["tick"], before["tick"], baseline))
+        if BASELINE_COMMIT.startswith(baseline) or baseline.startswith(BASELINE_COMMIT):  # the recorded commit
+            print("   " + recorded_scale(now["tick"], before["tick"], baseline))
     else:
         print(f"   (no same-run baseline: {why_not})")
     print(f"   {BASELINE_COMMIT} as recorded in issue 15: {BASELINE_RECORDED}")

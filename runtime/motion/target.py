@@ -167,7 +167,6 @@ class PoseInterpolator:
         # write_at's operands as Python floats: on 3-vectors and 3x3 matrices a numpy call costs more than its sums
         self._R0_rows = self._R0.tolist()
         self._p0_xyz, self._dp_xyz = self._p0.tolist(), self._dp.tolist()
-        self._end_rows = np.hstack([self._R1, self._p1[:, None]])
 
     def fraction(self, t: float) -> float:
         s = (t - self._t0) / self._T
@@ -186,7 +185,8 @@ class PoseInterpolator:
         (rotvec_xyz_to_matrix's ``a``, ``b``, ``W = [s w]_x``) expanded through ``W^2 = w w^T - |w|^2 I``."""
         s = self.fraction(t)
         if s >= 1.0:
-            T[:3] = self._end_rows
+            T[:3, :3] = self._R1
+            T[:3, 3] = self._p1
             return
         wx, wy, wz = s * self._wx, s * self._wy, s * self._wz
         xx, yy, zz = wx * wx, wy * wy, wz * wz
