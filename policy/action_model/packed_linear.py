@@ -7,7 +7,8 @@ measurements with torch 2.14 / MKL 2024.2; the tests allow float rounding). Used
 
 bfloat16 on CPU (policy/inference_precision.py): the weight is reordered once into oneDNN's blocked layout for that
 row count (`mkldnn._reorder_linear_weight`) and applied with `mkldnn._linear_pointwise`, which runs AMX-BF16 /
-AVX512-BF16 kernels where the CPU has them. Measured on the 2-core development VM for a 1536 x 384 weight and 34
+AVX512-BF16 kernels where the CPU has them; a CPU on which oneDNN has no bf16 path at all (AVX2 only) gets plain
+`F.linear` in bf16 (emulated, slower than fp32: `auto` picks fp32 there). Measured on the 2-core development VM for a 1536 x 384 weight and 34
 rows: 111 us packed against 141 us for `F.linear` in bf16 and 299 us for the packed fp32 sgemm.
 """
 
@@ -22,9 +23,18 @@ def _packing_available(weight: Tensor, dtype: torch.dtype, backend: bool, ops: o
     return weight.device.type == "cpu" and weight.dtype == dtype and backend and all(hasattr(ops, n) for n in names)
 
 
+def onednn_bf16_supported() -> bool:
+    """Whether oneDNN runs bf16 on this CPU at all. Its bf16 linear needs AVX512 (BW, VL, DQ) or AVX-NE-CONVERT; on
+    an AVX2-only CPU (e.g. an AMD EPYC VM without AVX512) `_reorder_linear_weight` raises instead."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # pragma: no cover - a torch build without the query
+        return False
+
+
 def onednn_bf16_packing_available(weight: Tensor) -> bool:
     return _packing_available(weight, torch.bfloat16, torch.backends.mkldnn.is_available(), torch.ops.mkldnn,
-                              ("_reorder_linear_weight", "_linear_pointwise"))
+                              ("_reorder_linear_weight", "_linear_pointwise")) and onednn_bf16_supported()
 
 
 def mkl_packing_available(weight: Tensor) -> bool:

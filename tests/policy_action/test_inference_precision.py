@@ -145,6 +145,20 @@ def test_bench_policy_prints_the_bf16_rows_against_fp32(capsys, tmp_path):
     assert saved["resolved"] == "bf16" and saved["models"][0]["deviation_inputs"] == 8
 
 
+def test_without_onednn_bf16_the_packed_linear_is_plain_f_linear(monkeypatch):
+    """An AVX2-only CPU (no AVX512, no AVX-NE-CONVERT): oneDNN has no bf16 linear there and its reorder raises, so
+    nothing is packed and the bf16 sampler runs F.linear (it crashed with mkldnn_reorder_linear_weight before)."""
+    import policy.action_model.packed_linear as pl
+
+    monkeypatch.setattr(pl, "onednn_bf16_supported", lambda: False)
+    torch.manual_seed(0)
+    linear = torch.nn.Linear(64, 256).to(torch.bfloat16).requires_grad_(False)
+    packed = pl.PackedLinear(linear, rows=34)
+    assert packed.onednn is None and packed.packed is None and not packed.fuses_gelu
+    x = torch.randn(34, 64).to(torch.bfloat16)
+    assert torch.equal(packed(x), torch.nn.functional.linear(x, linear.weight, linear.bias))
+
+
 def test_the_packed_bf16_linear_equals_f_linear_and_fuses_gelu():
     from policy.action_model.packed_linear import PackedLinear, onednn_bf16_packing_available
 
