@@ -80,8 +80,9 @@ class IKResult:
     rotation_error_rad: float
     unreachable: bool = False  # error above tolerance and no more progress
     near_singular: bool = False  # manipulability below threshold
-    #: the seed the step started from and the solver's (lower flag, upper flag, step bound) arrays: the two joint
-    #: flags below are computed from them when read (the control tick reads neither; a status display may)
+    #: the seed the step started from (the caller's array itself, which the controller never writes in place) and
+    #: the solver's (lower flag, upper flag, step bound) arrays: the two joint flags below are computed from them
+    #: when read (the control tick reads neither; a status display may)
     q_seed: np.ndarray | None = field(default=None, repr=False)
     bounds: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 

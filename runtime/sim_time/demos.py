@@ -49,20 +49,22 @@ from runtime.sim_time.episode_options import (add_episode_options, episode_optio
 def _episode(job: dict) -> dict:
     """One attempt (runs in a worker process)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from runtime.config import load_robot_config  # pydantic and yaml: loaded in the worker
     from runtime.sim_time.episode_writer import EpisodeCollector  # torch (policy.episodes): loaded in the worker
     from runtime.sim_time.session import SimTimeOptions, SimTimeRun  # placo and zenoh: loaded in the worker
     from sim_mocks.randomize import SceneVariation  # MuJoCo: loaded in the worker, after MUJOCO_GL is set
 
     variation = SceneVariation.sample(job["seed"]) if job["randomize"] else SceneVariation.none()
     learner = job.get("learner")
+    # DAgger: each step labelled with the expert's row for it, at the profile's policy period (the ensembler's)
+    period = load_robot_config(job["robot"]).config.rates.policy_period_s if learner else None
+    collector = EpisodeCollector(job["instruction"], label_period_s=period)
     opts = SimTimeOptions(robot=job["robot"], instruction=job["instruction"], seed=job["seed"],
                           duration_s=job["max_seconds"], latency_s=job["latency_s"], policy=learner or "scripted",
-                          width=job["size"], height=job["size"], prepare_world=variation.apply,
+                          width=job["size"], height=job["size"], recorder=collector, prepare_world=variation.apply,
                           expert_labels=learner is not None)
     t0 = time.perf_counter()
     with SimTimeRun(opts) as run:
-        collector = opts.recorder = EpisodeCollector(
-            job["instruction"], label_period_s=run.cfg.rates.policy_period_s if learner else None)
         res = run.run()
         success = bool(res.outcome.task_success)
         row = {"index": job["index"], "seed": job["seed"], "instruction": job["instruction"], "success": success,

@@ -174,6 +174,10 @@ class SimTimeRun:
             if opts.precision not in ("fp32", "bf16", "auto"):
                 raise LaunchError(f"precision {opts.precision!r}: expected one of fp32, bf16, auto")
             base = base.model_copy(update={"policy": base.policy.model_copy(update={"precision": opts.precision})})
+        if opts.expert_labels and (base.policy.source == "scripted"
+                                   or getattr(opts.recorder, "label_period_s", None) is None):
+            raise LaunchError("expert labels need a learned policy to label (not the scripted one) and a recorder "
+                              "that takes them (EpisodeCollector with label_period_s)")
         if base.sim is None:
             raise LaunchError(f"{self.loaded.path}: simulated time needs a sim profile (a `sim:` section naming the "
                               "scene), e.g. --robot realman_sim or franka_sim")
@@ -220,9 +224,6 @@ class SimTimeRun:
         self.closers.append(camera.close)
 
         pol = cfg.policy
-        if opts.expert_labels and (pol.source == "scripted" or not hasattr(opts.recorder, "expert_chunk")):
-            raise LaunchError("expert labels need a learned policy to label (not the scripted one) and a recorder "
-                              "that takes them (EpisodeCollector with label_period_s)")
         if pol.source == "scripted":
             inner = InProcessPolicyClient(self._expert(), unnorm_key=pol.unnorm_key or None)
         else:

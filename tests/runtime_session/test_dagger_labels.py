@@ -110,7 +110,10 @@ def test_a_dagger_episode_records_the_expert_rows_on_the_learners_states(tmp_pat
 def test_expert_labels_need_a_learned_policy_and_a_labelled_recorder():
     with pytest.raises(LaunchError, match="expert labels need a learned policy"):
         SimTimeRun(SimTimeOptions(robot="realman_sim", policy="scripted", expert_labels=True,
-                                  recorder=EpisodeCollector("x", label_period_s=PERIOD))).build()
+                                  recorder=EpisodeCollector("x", label_period_s=PERIOD)))  # before anything is built
+    with pytest.raises(LaunchError, match="a recorder that takes them"):  # a collector that records applied actions
+        SimTimeRun(SimTimeOptions(robot="realman_sim", policy="small-model:policy/weights/cogact_small_sim.pt",
+                                  expert_labels=True, recorder=EpisodeCollector("x")))
 
 
 @pytest.mark.parametrize("learner, message", [
@@ -122,3 +125,17 @@ def test_cogact_demos_refuses_a_learner_it_cannot_use(learner, message, capsys, 
     assert main(["--out", str(tmp_path / "d"), "--learner", learner]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+def test_cogact_demos_keeps_a_failed_dagger_episode(tmp_path):
+    from policy.small_backbone import build_small_policy, save_small_policy
+    from runtime.sim_time.demos import _episode
+
+    path = save_small_policy(build_small_policy(0), tmp_path / "small.pt")
+    job = {"index": 0, "seed": 7, "instruction": "put the red block on the blue plate", "robot": "franka_sim",
+           "max_seconds": 2.0, "latency_s": 0.05, "size": 64, "randomize": True, "learner": f"small-model:{path}"}
+    res = _episode(job)
+    row, ep = res["row"], res["episode"]
+    assert not row["success"] and ep is not None and len(ep) == row["steps"] >= 5  # kept: the labels are the expert's
+    assert ep.meta["learner_success"] is False and "DAgger" in ep.meta["source"]
+    assert ep.images.shape[1:] == (64, 64, 3) and np.isfinite(ep.actions).all()
