@@ -94,16 +94,18 @@ def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
     return rotvec_xyz_to_matrix(float(w[0]), float(w[1]), float(w[2]))
 
 
+def rodrigues_coefficients(t2: float) -> tuple[float, float]:
+    """``(sin t / t, (1 - cos t) / t^2)`` for ``t^2 = t2``, Rodrigues' two coefficients; their Taylor series below
+    t = 1e-4, so the small-angle limit is exact."""
+    if t2 < 1e-8:
+        return 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    t = math.sqrt(t2)
+    return math.sin(t) / t, (1.0 - math.cos(t)) / t2
+
+
 def rotvec_xyz_to_matrix(wx: float, wy: float, wz: float) -> np.ndarray:
     """:func:`rotvec_to_matrix` of the rotation vector ``(wx, wy, wz)`` given as three floats."""
-    t2 = wx * wx + wy * wy + wz * wz
-    if t2 < 1e-8:
-        a = 1.0 - t2 / 6.0
-        b = 0.5 - t2 / 24.0
-    else:
-        t = math.sqrt(t2)
-        a = math.sin(t) / t
-        b = (1.0 - math.cos(t)) / t2
+    a, b = rodrigues_coefficients(wx * wx + wy * wy + wz * wz)
     W = np.array([0.0, -wz, wy, wz, 0.0, -wx, -wy, wx, 0.0]).reshape(3, 3)
     return _EYE3 + a * W + b * (W @ W)
 

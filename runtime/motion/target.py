@@ -19,14 +19,14 @@ The interpolator spreads one step over the policy period: ``p(s) = p0 + s (p1 - 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from runtime.limits import RobotLimits
-from runtime.motion.frames import matrix_to_rotvec, rotation_angle, rotvec_to_matrix, rotvec_xyz_to_matrix
+from runtime.motion.frames import (matrix_to_rotvec, rodrigues_coefficients, rotation_angle, rotvec_to_matrix,
+                                   rotvec_xyz_to_matrix)
 from runtime.motion.reactions import Verdict
 
 EmitFn = Callable[[Verdict], None]
@@ -182,7 +182,7 @@ class PoseInterpolator:
     def write_at(self, t: float, T: np.ndarray) -> None:
         """``at(t)`` written into the top three rows of the 4x4 ``T`` (its last row is left as it is): the control
         tick's goal, in one assignment. The rotation is ``K(s w) R0`` with Rodrigues' ``K = I + a W + b W^2``
-        (rotvec_xyz_to_matrix's ``a``, ``b``, ``W = [s w]_x``) expanded through ``W^2 = w w^T - |w|^2 I``."""
+        (``rodrigues_coefficients``' ``a``, ``b``, ``W = [s w]_x``) expanded through ``W^2 = w w^T - |w|^2 I``."""
         s = self.fraction(t)
         if s >= 1.0:
             T[:3, :3] = self._R1
@@ -190,14 +190,7 @@ class PoseInterpolator:
             return
         wx, wy, wz = s * self._wx, s * self._wy, s * self._wz
         xx, yy, zz = wx * wx, wy * wy, wz * wz
-        t2 = xx + yy + zz
-        if t2 < 1e-8:
-            a = 1.0 - t2 / 6.0
-            b = 0.5 - t2 / 24.0
-        else:
-            th = math.sqrt(t2)
-            a = math.sin(th) / th
-            b = (1.0 - math.cos(th)) / t2
+        a, b = rodrigues_coefficients(xx + yy + zz)
         bxy, bxz, byz = b * wx * wy, b * wx * wz, b * wy * wz
         k00, k01, k02 = 1.0 - b * (yy + zz), bxy - a * wz, bxz + a * wy
         k10, k11, k12 = bxy + a * wz, 1.0 - b * (xx + zz), byz - a * wx
