@@ -136,9 +136,9 @@ def test_bench_policy_prints_the_bf16_rows_against_fp32(capsys, tmp_path):
     rows = [ln.split() for ln in out.splitlines()[out.splitlines().index(next(
         ln for ln in out.splitlines() if ln.startswith("reduced precision"))):] if ln.startswith(("DiT-S", "small"))]
     assert [r[0] for r in rows] == ["DiT-S", "small"]
-    for r in rows:
+    for r in rows:  # the ratio is printed to 2 decimals: 0.24x for 0.235 is 2.1 % off, so allow the rounding too
         fp32_med, bf16_med, ratio, max_dev = float(r[1]), float(r[3]), float(r[5].rstrip("x")), float(r[6])
-        assert fp32_med > 0 and bf16_med > 0 and ratio == pytest.approx(fp32_med / bf16_med, rel=0.02)
+        assert fp32_med > 0 and bf16_med > 0 and ratio == pytest.approx(fp32_med / bf16_med, rel=0.02, abs=0.006)
         assert 0 < max_dev < 0.5
     import json
     saved = json.loads((tmp_path / "r.json").read_text())["precision"]
