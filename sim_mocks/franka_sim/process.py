@@ -5,7 +5,8 @@
 
 `start()` waits for the child's `READY <host>` line; `stop()` sends SIGTERM, then SIGKILL after `stop_timeout_s`.
 The child is started with runtime/child_process.py (SCHED_OTHER, dies with this process, its own process group).
-The child's output after READY goes to a log file (`log_path`) so a full pipe never blocks it.
+The child's output after READY goes to a log file (`log_path`) so a full pipe never blocks it; `stop()` removes it
+(a failed start quotes its tail in the error first), so a run leaves no file behind in the temp folder.
 """
 
 from __future__ import annotations
@@ -80,11 +81,13 @@ class FrankaSimProcess:
             raise
         finally:
             log.close()
-        # keep draining stdout into the log so the child never blocks on a full pipe
+        # keep draining stdout into the log so the child never blocks on a full pipe; the sink is opened here, not
+        # in the thread, so a stop() right after start() cannot be followed by the thread creating the file again
         stdout = self.proc.stdout
+        sink = open(self.log_path, "ab")
 
         def drain() -> None:
-            with open(self.log_path, "ab") as sink:
+            with sink:
                 try:
                     for chunk in iter(lambda: stdout.read1(4096), b""):
                         sink.write(chunk)
@@ -102,10 +105,15 @@ class FrankaSimProcess:
             return ""
 
     def stop(self) -> None:
-        if self.proc is None:
-            return
-        child_process.stop(self.proc, self.stop_timeout_s)
-        self.proc = None
+        if self.proc is not None:
+            child_process.stop(self.proc, self.stop_timeout_s)
+            self.proc = None
+        if self.log_path:
+            try:
+                os.unlink(self.log_path)
+            except FileNotFoundError:
+                pass
+            self.log_path = ""
 
     def __enter__(self) -> "FrankaSimProcess":
         self.start()

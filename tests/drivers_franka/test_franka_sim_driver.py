@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 
 import numpy as np
@@ -42,8 +43,11 @@ HOME = np.array(arm_spec("fr3").home_q)
 def sim():
     proc = FrankaSimProcess(seed=3, zenoh_port=free_tcp_port(), camera=True, fps=12.0, task=TASK)
     proc.start()
+    log = proc.log_path
+    assert os.path.exists(log)
     yield proc
     proc.stop()
+    assert not os.path.exists(log)  # the child's log goes with it: a run leaves nothing in the temp folder
 
 
 @pytest.fixture(scope="module")
