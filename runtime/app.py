@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
+from drivers.cameras.crop import CroppedCamera
 from drivers.cameras.factory import make_camera
 from drivers.realman.driver import RealmanDriver
 from policy.transport.stream_client import StreamPolicyClient
@@ -222,6 +223,8 @@ def open_transport(cfg: RobotConfig, sim, stack: ExitStack):
 def start_camera(cfg: RobotConfig, zsession, stack: ExitStack, log: Callable[[str], None]):
     """The YAML's first camera, started, and its first frame (10 s to come)."""
     camera = make_camera(cfg.cameras[0], zenoh_session=zsession)
+    if cfg.cameras[0].crop is not None:
+        camera = CroppedCamera(camera, cfg.cameras[0].crop, cfg.cameras[0].name)
     camera.start()
     stack.callback(camera.close)
     first = camera.read(timeout=10.0)

@@ -78,6 +78,8 @@ def _delete(path: str):
         (_set("rates.realtime.priority", 120), r"rates\.realtime\.priority: .*less than or equal to 99"),
         (_set("rates.realtime.cpus", []), r"rates\.realtime\.cpus: .*empty list pins to no core"),
         (_set("rates.realtime.switch_interval_s", 0.05), r"rates\.realtime\.switch_interval_s: .*less than or equal to 0\.005"),
+        (_set("cameras.0.crop", [400, 184, 352]), r"cameras\[0\]: crop: .*\[400, 184, 352\] must be a square .*640x576"),
+        (_set("cameras.0.crop", [120, 184]), r"cameras\[0\]\.crop\[2\]: required field is missing"),
     ],
 )
 def test_bad_yaml_names_file_field_and_expectation(tmp_path, edit, expected):

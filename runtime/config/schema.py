@@ -116,6 +116,9 @@ class CameraConfig(Strict):
     intrinsics: Intrinsics | None = None
     #: mujoco: the scene camera name; network: the zenoh key the frames are published on; uvc: device index/path
     source: str = ""
+    #: [left, top, side]: the square of the width x height frame, in its pixels, that the policy sees (and a
+    #: recording keeps); none: the whole frame (drivers/cameras/crop.py)
+    crop: tuple[int, int, int] | None = None
 
     @model_validator(mode="after")
     def _principal_point_in_image(self) -> "CameraConfig":
@@ -123,6 +126,15 @@ class CameraConfig(Strict):
         if i is not None and not (0.0 < i.cx < self.width and 0.0 < i.cy < self.height):
             raise ValueError(f"intrinsics: principal point ({i.cx}, {i.cy}) must lie inside the "
                              f"{self.width}x{self.height} image (cx, cy are pixels)")
+        return self
+
+    @model_validator(mode="after")
+    def _crop_inside_frame(self) -> "CameraConfig":
+        if self.crop is not None:
+            left, top, side = self.crop
+            if left < 0 or top < 0 or side < 16 or left + side > self.width or top + side > self.height:
+                raise ValueError(f"crop: [left, top, side] = {list(self.crop)} must be a square of at least 16 "
+                                 f"pixels inside the {self.width}x{self.height} frame")
         return self
 
 

@@ -21,10 +21,11 @@ from __future__ import annotations
 import bisect
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
+from drivers.cameras.crop import crop_image, cropped_intrinsics
 from policy.no_triton import keep_triton_out_of_this_process
 from runtime.contracts import CameraFrame
 from runtime.contracts.devices import Camera, CameraIntrinsics, DriverError
@@ -65,11 +66,16 @@ class SimTimeCamera(Camera):
     name = "mujoco-simtime"
 
     def __init__(self, world, width: int, height: int, state_time: Callable[[], float],
-                 on_frame: Callable[[float], None] | None = None) -> None:
+                 on_frame: Callable[[float], None] | None = None, crop: Sequence[int] | None = None) -> None:
+        """Renders width x height; with `crop` = (left, top, side) in those pixels, a frame is that square of it
+        (the profile camera's `cameras[0].crop`, drivers/cameras/crop.py)."""
         if width <= 0 or height <= 0:
             raise ValueError(f"camera image size must be positive, got {width} x {height}")
         self.world = world
         self.width, self.height = int(width), int(height)
+        self.crop = None if crop is None else tuple(int(v) for v in crop)
+        if self.crop is not None:
+            crop_image(np.zeros((self.height, self.width, 0), np.uint8), self.crop, "SimTimeCamera")  # fits, or raises
         self.serial = f"mujoco:{world.scene_name}:{world.camera_name}"
         self._state_time = state_time
         self._on_frame = on_frame
@@ -88,7 +94,8 @@ class SimTimeCamera(Camera):
             self._renderer.update_scene(self.world.data, camera=self.world.camera_name)
 
     def _draw(self) -> np.ndarray:
-        return self._renderer.render().copy()
+        image = self._renderer.render()
+        return image.copy() if self.crop is None else crop_image(image, self.crop)
 
     def grab(self) -> CameraFrame:
         """The frame of the physics state now (rendered once per state)."""
@@ -116,7 +123,8 @@ class SimTimeCamera(Camera):
         return self._latest
 
     def intrinsics(self) -> CameraIntrinsics:
-        return self.world.camera_intrinsics(self.width, self.height)
+        k = self.world.camera_intrinsics(self.width, self.height)
+        return k if self.crop is None else cropped_intrinsics(k, self.crop)
 
     def close(self) -> None:
         def release() -> None:
@@ -158,3 +166,14 @@ class WorldStateHistory:
         ts = list(self._t)
         i = bisect.bisect_right(ts, t + 1e-9)  # the newest snapshot taken at or before t
         return self._states[max(0, i - 1)]
+
+
+def crop_render_plan(frame_w: int, frame_h: int, crop: Sequence[int], size: int) -> tuple[int, int, tuple[int, int, int]]:
+    """How SimTimeCamera renders a profile camera's `crop` = (left, top, side) of its frame_w x frame_h frame at
+    `size` x `size` pixels: the whole frame at scale k = size / side (MuJoCo's fovy is vertical, so a render of the
+    frame's aspect is the frame), then the box scaled by k. Returns (render width, render height, box)."""
+    left, top, side = (int(v) for v in crop)
+    k = size / side
+    w, h = max(size, round(frame_w * k)), max(size, round(frame_h * k))
+    box = (min(round(left * k), w - size), min(round(top * k), h - size), int(size))
+    return w, h, box

@@ -38,7 +38,7 @@ from runtime.contracts import JointState, Observation
 from runtime.contracts.devices import Gripper
 from runtime.motion.frames import ActionFrame
 from runtime.session import ControlSession, SessionOutcome, format_summary
-from runtime.sim_time.camera import SimTimeCamera, WorldStateHistory
+from runtime.sim_time.camera import SimTimeCamera, WorldStateHistory, crop_render_plan
 from runtime.sim_time.clock import SimClock
 from runtime.sim_time.latency import SimLatencyClient, measure_latency
 from runtime.sim_time.task_progress import TaskProgress
@@ -182,6 +182,15 @@ class SimTimeRun:
             raise LaunchError(f"{self.loaded.path}: simulated time needs a sim profile (a `sim:` section naming the "
                               "scene), e.g. --robot realman_sim or franka_sim")
         hz = base.rates.control_hz
+        crop = base.cameras[0].crop if base.cameras else None
+        self.render_crop: tuple[int, int, int] | None = None  # what SimTimeCamera crops from its render
+        self.render_size = (opts.width, opts.height)
+        if crop is not None:
+            if opts.width != opts.height:
+                raise LaunchError(f"{self.loaded.path}: cameras[0].crop is square; the image must be too, got "
+                                  f"{opts.width}x{opts.height}")
+            cam = base.cameras[0]
+            *self.render_size, self.render_crop = crop_render_plan(cam.width, cam.height, crop, opts.width)
         self.cfg = base.model_copy(update={
             "driver": MujocoDriver(type="mujoco", scene=base.sim.scene, command_period_s=1.0 / hz),
             "cameras": [CameraConfig(name="main", type="mujoco", width=opts.width, height=opts.height,
@@ -219,8 +228,8 @@ class SimTimeRun:
             history.record(t)
             progress.observe(t)
 
-        self.camera = camera = SimTimeCamera(world, opts.width, opts.height, lambda: driver.t_state,
-                                             on_frame=on_world_frame)
+        self.camera = camera = SimTimeCamera(world, *self.render_size, lambda: driver.t_state,
+                                             on_frame=on_world_frame, crop=self.render_crop)
         self.closers.append(camera.close)
 
         pol = cfg.policy
