@@ -7,27 +7,32 @@
 #    180 attempts, seeds 0..179: its expert is slower and succeeds less often), the 12 training
 #    instructions (every instruction the scenes understand except the two held-out block/plate pairs below),
 #    128 px images, lighting / camera-pose / hand-eye randomized per seed; only successful episodes are kept;
+#    franka_sim's with --whole-frame (the camera's whole centre square, as before its cameras[0].crop existed);
 # 2. cogact-train of the small model end to end on both arms' episodes (one dataset, one set of q01/q99
 #    statistics), bf16 autocast on AMX / AVX512-BF16, random-shift augmentation, the auxiliary chunk regression,
 #    weights saved in bfloat16; two stages of STEPS steps (the second resumes from the first's saved model);
-# 3. the model copied to WORK_DIR/cogact_small_sim.pt (copy it over policy/weights/ to ship it).
+# 3. stage 3: franka_sim demonstrations as its profile frames them now (the workspace crop, 160 attempts, seeds
+#    0..159) with realman_sim's (120 attempts, seeds 0..119), STEPS3 steps from stage 2's model, stage 2's statistics;
+# 4. the model copied to WORK_DIR/cogact_small_sim.pt (copy it over policy/weights/ to ship it).
 #
 # Held out of training entirely (the language-generalisation test of cogact-eval):
 #   "put the green block on the yellow plate", "put the yellow block on the blue plate".
-# Measured on the 2-core development VM: demonstrations ~20 min, training 45 + 39 min (see the closing note of issue 11).
+# Measured on the 2-core development VMs: demonstrations ~20 min, training 45 + 39 min (Intel, bf16 on AMX); stage 3
+# demonstrations 9 + 5 min, training 33 min (AMD EPYC, fp32: no bf16 units) (see the closing notes of issue 11).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-runs/sim_policy}
 BIN=.venv/bin
 TRAIN="put the red block on the blue plate; put the red block on the yellow plate; put the green block on the blue plate; put the blue block on the blue plate; put the blue block on the yellow plate; put the yellow block on the yellow plate; stack the red cup into the green cup; stack the green cup into the red cup; put the red block in the basket; put the green block in the basket; put the blue block in the basket; put the yellow block in the basket"
 declare -A EPISODES=([franka_sim]=240 [realman_sim]=180)
-STEPS=${STEPS:-5000}  # per stage
+STEPS=${STEPS:-5000}  # per stage (1 and 2)
+STEPS3=${STEPS3:-2000}
 
 for robot in franka_sim realman_sim; do
   if [ ! -f "$WORK/demos/$robot/demos.json" ]; then
     rm -rf "$WORK/demos/$robot"
     "$BIN/cogact-demos" --robot "$robot" --out "$WORK/demos/$robot" --episodes "${EPISODES[$robot]}" --seed 0 \
-      --instructions "$TRAIN" --image-size 128 --workers 2
+      --instructions "$TRAIN" --image-size 128 --workers 2 --whole-frame
   fi
 done
 
@@ -40,5 +45,20 @@ COMMON=(--episodes "$WORK/demos/franka_sim" "$WORK/demos/realman_sim" --dataset-
 "$BIN/cogact-train" "${COMMON[@]}" --output "$WORK/train" --small-model "$WORK/train_stage1/model/small_policy.pt" \
   --seed 1
 
-cp "$WORK/train/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
-echo "model: $WORK/cogact_small_sim.pt ($(du -h "$WORK/cogact_small_sim.pt" | cut -f1)); loss curve: $WORK/train/loss_curve.png"
+# stage 3: franka_sim through its workspace crop (runtime/robots/franka_sim.yaml, cameras[0].crop), with realman_sim
+declare -A EPISODES3=([franka_sim]=160 [realman_sim]=120)
+for robot in franka_sim realman_sim; do
+  if [ ! -f "$WORK/demos_stage3/$robot/demos.json" ]; then
+    rm -rf "$WORK/demos_stage3/$robot"
+    "$BIN/cogact-demos" --robot "$robot" --out "$WORK/demos_stage3/$robot" --episodes "${EPISODES3[$robot]}" --seed 0 \
+      --instructions "$TRAIN" --image-size 128 --workers 2
+  fi
+done
+"$BIN/cogact-train" --episodes "$WORK/demos_stage3/franka_sim" "$WORK/demos_stage3/realman_sim" \
+  --dataset-name cogact_sim --statistics "$WORK/train/dataset_statistics.json" --unnorm-key cogact_sim --batch-size 32 \
+  --lr 2e-4 --repeats 4 --augment-shift 6 --precision auto --weights-dtype bfloat16 --aux-chunk-weight 1.0 \
+  --save-every 500 --max-cache-mb 2048 --steps "$STEPS3" --output "$WORK/train_stage3" \
+  --small-model "$WORK/train/model/small_policy.pt" --seed 5
+
+cp "$WORK/train_stage3/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
+echo "model: $WORK/cogact_small_sim.pt ($(du -h "$WORK/cogact_small_sim.pt" | cut -f1)); loss curves: $WORK/train/loss_curve.png (stages 1-2), $WORK/train_stage3/loss_curve.png"

@@ -122,3 +122,19 @@ def test_the_runtime_launch_crops_the_yaml_camera(monkeypatch):
         assert isinstance(camera, CroppedCamera) and first.image.shape == (352, 352, 3)
         assert np.array_equal(first.image, source.image[184:536, 120:472])
     assert source.closed and "352x352" in lines[0]
+
+
+def test_sim_time_runs_frame_the_profile_crop_unless_told_the_whole_frame():
+    from runtime.app import LaunchError
+    from runtime.sim_time.session import SimTimeOptions, SimTimeRun
+
+    run = SimTimeRun(SimTimeOptions(robot="franka_sim", width=128, height=128))
+    cam = run.loaded.config.cameras[0]
+    assert cam.crop is not None  # the shipped franka_sim profile crops its workspace
+    assert (*run.render_size, run.render_crop) == (*crop_render_plan(cam.width, cam.height, cam.crop, 128)[:2],
+                                                   crop_render_plan(cam.width, cam.height, cam.crop, 128)[2])
+    whole = SimTimeRun(SimTimeOptions(robot="franka_sim", width=128, height=128, whole_frame=True))
+    assert whole.render_crop is None and tuple(whole.render_size) == (128, 128)
+    assert SimTimeRun(SimTimeOptions(robot="realman_sim", width=96, height=96)).render_crop is None
+    with pytest.raises(LaunchError, match=r"cameras\[0\]\.crop is square"):
+        SimTimeRun(SimTimeOptions(robot="franka_sim", width=128, height=96))

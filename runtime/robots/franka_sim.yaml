@@ -17,6 +17,9 @@ cameras:
     width: 640
     height: 576
     fps: 12                 # what the simulator renders and publishes on this CPU
+    # the workspace square the policy sees (drivers/cameras/crop.py): every object's layout lies in it; from the
+    # whole 576-pixel square a 5 cm block is 3-4 pixels at the model's 128, from this one 6-7
+    crop: [120, 184, 352]
 rates:
   control_hz: 250           # the real arm runs 500; here franky-sim needs the second core to itself
   policy_period_s: 0.2

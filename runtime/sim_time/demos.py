@@ -62,7 +62,7 @@ def _episode(job: dict) -> dict:
     opts = SimTimeOptions(robot=job["robot"], instruction=job["instruction"], seed=job["seed"],
                           duration_s=job["max_seconds"], latency_s=job["latency_s"], policy=learner or "scripted",
                           width=job["size"], height=job["size"], recorder=collector, prepare_world=variation.apply,
-                          expert_labels=learner is not None)
+                          expert_labels=learner is not None, whole_frame=job.get("whole_frame", False))
     t0 = time.perf_counter()
     with SimTimeRun(opts) as run:
         res = run.run()
@@ -163,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
 
     jobs = [{"index": i, "seed": args.seed + i, "instruction": instructions[i % len(instructions)],
              "robot": args.robot, "max_seconds": args.max_seconds, "latency_s": args.latency_ms / 1e3,
-             "size": args.image_size, "randomize": not args.no_randomize, "learner": args.learner}
+             "size": args.image_size, "randomize": not args.no_randomize, "learner": args.learner,
+             "whole_frame": args.whole_frame}
             for i in range(args.episodes)]
     print(f"cogact-demos: {args.episodes} attempts on {cfg.name} ({len(instructions)} instructions, seeds "
           f"{args.seed}..{args.seed + args.episodes - 1}, {args.workers} processes) -> {out}", file=sys.stderr)
@@ -198,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         "learner_success_rate": sum(r["success"] for r in rows) / len(rows) if args.learner else None,
         "per_instruction": {k: {"attempts": len(v), "successes": sum(v)} for k, v in per.items()},
         "seeds": [args.seed, args.seed + args.episodes - 1], "latency_ms": args.latency_ms,
-        "image_size": args.image_size, "randomize": not args.no_randomize, "simulated_s": round(sim_total, 1),
+        "image_size": args.image_size, "whole_frame": args.whole_frame, "randomize": not args.no_randomize, "simulated_s": round(sim_total, 1),
         "wall_s": round(wall, 1), "attempts": rows}
     out.mkdir(parents=True, exist_ok=True)
     log = out / ("demos.json" if not args.append else f"demos_{first:04d}.json")

@@ -13,6 +13,9 @@ def add_episode_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--latency-ms", type=float, default=50.0, help="simulated policy latency per chunk")
     p.add_argument("--image-size", type=int, default=224, help="square camera images, pixels")
     p.add_argument("--no-randomize", action="store_true", help="no lighting / camera / hand-eye variation")
+    p.add_argument("--whole-frame", action="store_true",
+                   help="the camera's whole frame (its centre square), not the robot YAML's cameras[0].crop: for "
+                        "data and models made before the crop")
 
 
 def episode_option_error(args: argparse.Namespace) -> str | None:

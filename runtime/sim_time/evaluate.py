@@ -86,7 +86,7 @@ def _attempt(job: dict) -> dict:
     opts = SimTimeOptions(robot=job["robot"], instruction=job["instruction"], seed=job["seed"],
                           duration_s=job["max_seconds"], latency_s=job["latency_s"], policy=job["policy"],
                           ensemble=job["ensemble"], precision=job["precision"], width=job["size"], height=job["size"],
-                          prepare_world=variation.apply)
+                          prepare_world=variation.apply, whole_frame=job.get("whole_frame", False))
     t0 = time.perf_counter()
     with SimTimeRun(opts) as run:
         res = run.run()
@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [{"instruction": ins, "ensemble": ens, "seed": seed, "robot": args.robot, "policy": args.policy,
              "max_seconds": args.max_seconds, "latency_s": args.latency_ms / 1e3, "size": args.image_size,
              "randomize": not args.no_randomize, "precision": args.precision,
-             "threads": threads}
+             "threads": threads, "whole_frame": args.whole_frame}
             for seed in seeds for ins in instructions for ens in ensembles]
     policy_name = (args.policy or f"{pol.source} (robot YAML)") + (f", {args.precision}" if args.precision else "")
     print(f"cogact-eval: {len(jobs)} episodes on {cfg.name}, policy {policy_name}: {len(instructions)} instructions x "
@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "eval.json").write_text(json.dumps({
         "robot": cfg.name, "policy": policy_name, "instructions": instructions, "ensembles": ensembles,
         "seeds": seeds, "episodes_per_cell": args.episodes, "latency_ms": args.latency_ms,
-        "image_size": args.image_size, "randomize": not args.no_randomize, "max_seconds": args.max_seconds,
+        "image_size": args.image_size, "whole_frame": args.whole_frame, "randomize": not args.no_randomize, "max_seconds": args.max_seconds,
         "simulated_s": round(sim_total, 1), "wall_s": round(wall, 1),
         "cells": [{"instruction": c.instruction, "ensemble": c.ensemble, "episodes": c.episodes,
                    "successes": c.successes, "ci95": list(c.ci)} for c in cells],

@@ -120,6 +120,7 @@ class SimTimeOptions:
     recorder: Any = None  # the session's recorder interface (state, command, action, target, frame), e.g. demos
     prepare_world: Callable[[Any], np.ndarray | None] | None = None  # edits the SimWorld before the run; returns
     # the T_base_cam the runtime believes (a hand-eye calibration error), None: the ground truth
+    whole_frame: bool = False  # ignore the profile camera's crop: the whole frame's centre square
     expert_labels: bool = False  # DAgger: the scripted expert labels every observation of the (learned) policy for
     # the recorder's expert_chunk (runtime/sim_time/expert_labels.py)
 
@@ -182,7 +183,7 @@ class SimTimeRun:
             raise LaunchError(f"{self.loaded.path}: simulated time needs a sim profile (a `sim:` section naming the "
                               "scene), e.g. --robot realman_sim or franka_sim")
         hz = base.rates.control_hz
-        crop = base.cameras[0].crop if base.cameras else None
+        crop = base.cameras[0].crop if base.cameras and not opts.whole_frame else None
         self.render_crop: tuple[int, int, int] | None = None  # what SimTimeCamera crops from its render
         self.render_size = (opts.width, opts.height)
         if crop is not None:
