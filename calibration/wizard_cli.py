@@ -168,7 +168,7 @@ def _calibrate(loaded, cfg, args, out: Path, sim_board: BoardSpec, stack: ExitSt
         sim = start_simulator(cfg, args.seed, ["--charuco-board", json.dumps(sim_board.to_dict())], stack, _log)
         _log(f"simulator pid {sim.proc.pid}: zenoh {sim.zenoh_endpoint}, sim state on {sim.state_key}")
     zsession = open_transport(cfg, sim, stack)
-    camera, _first = start_camera(cfg, zsession, stack, _log)
+    camera, _first = start_camera(cfg, zsession, stack, _log, crop=False)  # the board may lie outside the crop
     kin = ArmKinematics.from_model(cfg.robot.model, cfg.robot.tcp_frame)
     if args.manual:
         driver = connect_driver(cfg, sim, stack, _log)

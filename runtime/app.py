@@ -220,10 +220,12 @@ def open_transport(cfg: RobotConfig, sim, stack: ExitStack):
     return zsession
 
 
-def start_camera(cfg: RobotConfig, zsession, stack: ExitStack, log: Callable[[str], None]):
-    """The YAML's first camera, started, and its first frame (10 s to come)."""
+def start_camera(cfg: RobotConfig, zsession, stack: ExitStack, log: Callable[[str], None], crop: bool = True):
+    """The YAML's first camera, started, and its first frame (10 s to come). With `crop` (the policy's view) its
+    frames are the YAML's `cameras[0].crop` square; without (the hand-eye calibration, which needs the whole frame
+    and its intrinsics; a crop leaves the camera's pose as it is) the whole frame."""
     camera = make_camera(cfg.cameras[0], zenoh_session=zsession)
-    if cfg.cameras[0].crop is not None:
+    if crop and cfg.cameras[0].crop is not None:
         camera = CroppedCamera(camera, cfg.cameras[0].crop, cfg.cameras[0].name)
     camera.start()
     stack.callback(camera.close)
