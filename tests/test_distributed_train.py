@@ -60,8 +60,10 @@ def _torchrun(args: list[str], kill_at: str | None = None, nproc: int = 2) -> "c
     env.update(OMP_NUM_THREADS="1", PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")])))
     if kill_at is not None:
         env[KILL_ENV] = kill_at
+    output = Path(args[args.index("--output") + 1])
+    # torchrun's per-run logs beside the output (its default is a fresh /tmp/torchelastic_* that nothing removes)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(nproc),
-           "-m", "policy.train_cli", *args]
+           "--log-dir", str(output.parent / f"{output.name}-torchrun-logs"), "-m", "policy.train_cli", *args]
     return child_process.run(cmd, timeout=300, capture_output=True, text=True, cwd=str(ROOT), env=env)
 
 

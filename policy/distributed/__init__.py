@@ -3,6 +3,8 @@
     torchrun --nproc-per-node 8 -m policy.train_cli --vla DIR --episodes DATA --output OUT --strategy fsdp
     cogact-train --vla DIR --episodes DATA --output OUT --lora-rank 16          (one GPU: LoRA on the LLM)
 
+(torchrun keeps its workers' logs in a new /tmp/torchelastic_* folder per run unless given `--log-dir DIR`.)
+
 One module per idea:
     launch.py     the process group from torchrun's environment (RANK, WORLD_SIZE, LOCAL_RANK, MASTER_ADDR/PORT;
                   gloo on the CPU, NCCL (+ gloo for CPU tensors) on CUDA); a process outside torchrun is a world of
