@@ -199,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
         "learner_success_rate": sum(r["success"] for r in rows) / len(rows) if args.learner else None,
         "per_instruction": {k: {"attempts": len(v), "successes": sum(v)} for k, v in per.items()},
         "seeds": [args.seed, args.seed + args.episodes - 1], "latency_ms": args.latency_ms,
-        "image_size": args.image_size, "whole_frame": args.whole_frame, "randomize": not args.no_randomize, "simulated_s": round(sim_total, 1),
+        "image_size": args.image_size, "whole_frame": args.whole_frame, "randomize": not args.no_randomize,
+        "simulated_s": round(sim_total, 1),
         "wall_s": round(wall, 1), "attempts": rows}
     out.mkdir(parents=True, exist_ok=True)
     log = out / ("demos.json" if not args.append else f"demos_{first:04d}.json")

@@ -215,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     (out / "eval.json").write_text(json.dumps({
         "robot": cfg.name, "policy": policy_name, "instructions": instructions, "ensembles": ensembles,
         "seeds": seeds, "episodes_per_cell": args.episodes, "latency_ms": args.latency_ms,
-        "image_size": args.image_size, "whole_frame": args.whole_frame, "randomize": not args.no_randomize, "max_seconds": args.max_seconds,
+        "image_size": args.image_size, "whole_frame": args.whole_frame, "randomize": not args.no_randomize,
+        "max_seconds": args.max_seconds,
         "simulated_s": round(sim_total, 1), "wall_s": round(wall, 1),
         "cells": [{"instruction": c.instruction, "ensemble": c.ensemble, "episodes": c.episodes,
                    "successes": c.successes, "ci95": list(c.ci)} for c in cells],

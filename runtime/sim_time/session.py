@@ -191,7 +191,8 @@ class SimTimeRun:
                 raise LaunchError(f"{self.loaded.path}: cameras[0].crop is square; the image must be too, got "
                                   f"{opts.width}x{opts.height}")
             cam = base.cameras[0]
-            *self.render_size, self.render_crop = crop_render_plan(cam.width, cam.height, crop, opts.width)
+            render_w, render_h, self.render_crop = crop_render_plan(cam.width, cam.height, crop, opts.width)
+            self.render_size = (render_w, render_h)
         self.cfg = base.model_copy(update={
             "driver": MujocoDriver(type="mujoco", scene=base.sim.scene, command_period_s=1.0 / hz),
             "cameras": [CameraConfig(name="main", type="mujoco", width=opts.width, height=opts.height,
