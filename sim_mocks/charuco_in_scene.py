@@ -3,9 +3,10 @@
 `add_charuco_board(root, spec, T_parent_board)` inserts, into an MJCF tree built from xml.etree pieces
 (sim_mocks/scenes), a body named `charuco_board` under the `hand` body whose frame IS the board frame
 (calibration/board.py: origin at the top-left outer corner, x along columns, y along rows, z into the board), and
-in it a thin visual-only box textured with the board image at true scale.
+in it a thin visual-only box textured with the board image at true scale. The image is an in-memory asset
+(sim_mocks/scenes/assets.py): scenes with the board compile through `compile_mjcf`, and nothing lands on disk.
 
-Texture mapping (checked by rendering and PnP in tests/calibration/test_charuco_in_scene.py): on a box's +z face
+Texture mapping (checked by rendering and PnP: tests/calibration/test_wizard_sim.py, test_franka_sim_board.py): on a box's +z face
 MuJoCo lays a 2d texture with image x along +x and image y along -y of the geom, so the board frame sits in the
 geom frame at (-w/2, +h/2, +thickness/2) with axes diag(1, -1, -1).
 
@@ -24,9 +25,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported (offscreen rendering, as sim_mocks/world.py)
 
 import hashlib
-import tempfile
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import cv2  # noqa: E402
 import mujoco  # noqa: E402
@@ -36,6 +35,7 @@ from calibration.board import BoardError, BoardSpec, board_image
 from calibration.transforms import inv_T, make_T
 from runtime.contracts import CameraFrame
 from runtime.contracts.devices import CameraIntrinsics
+from sim_mocks.scenes import assets as mjcf_assets
 from sim_mocks.scenes.camera import MJ_TO_CV, intrinsics_matrix
 from sim_mocks.scenes.compose import default_base_pose
 from sim_mocks.scenes.frames import fmt, pos_quat_attrs
@@ -54,18 +54,14 @@ def geom_in_board(spec: BoardSpec, thickness: float = THICKNESS_M) -> np.ndarray
     return inv_T(T_geom_board)
 
 
-def board_texture_file(spec: BoardSpec, px_per_m: float = TEXTURE_PX_PER_M, folder: str | Path | None = None) -> Path:
-    """The board image as a PNG (cached by its parameters) for an MJCF <texture file=...>."""
+def board_texture_asset(spec: BoardSpec, px_per_m: float = TEXTURE_PX_PER_M) -> str:
+    """The board image as an in-memory PNG asset (sim_mocks/scenes/assets.py), named by its parameters, for an MJCF
+    <texture file=NAME>: nothing is written to disk."""
     key = hashlib.sha1(repr((spec.to_dict(), px_per_m)).encode()).hexdigest()[:12]
-    folder = Path(folder or Path(tempfile.gettempdir()) / "cogact_charuco")
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"charuco_{key}.png"
-    if not path.is_file():
-        tmp = path.with_suffix(".tmp.png")
-        if not cv2.imwrite(str(tmp), board_image(spec, px_per_m)):
-            raise OSError(f"could not write {tmp}")
-        tmp.replace(path)
-    return path
+    ok, png = cv2.imencode(".png", board_image(spec, px_per_m))
+    if not ok:
+        raise ValueError(f"could not encode the board image of {spec}")
+    return mjcf_assets.register(f"charuco_{key}.png", png.tobytes())
 
 
 def add_charuco_board(
@@ -74,7 +70,6 @@ def add_charuco_board(
     T_parent_board: np.ndarray,
     parent_body: str = "hand",
     px_per_m: float = TEXTURE_PX_PER_M,
-    texture_folder: str | Path | None = None,
 ) -> ET.Element:
     """Insert the board body under `parent_body` (default: the gripper's `hand`, rigid on the flange;
     "world" puts it in the worldbody, fixed, for eye-in-hand calibration)."""
@@ -86,8 +81,7 @@ def add_charuco_board(
     asset = root.find("asset")
     if asset is None:
         asset = ET.SubElement(root, "asset")
-    tex = board_texture_file(spec, px_per_m, texture_folder)
-    ET.SubElement(asset, "texture", name="charuco_tex", type="2d", file=str(tex))
+    ET.SubElement(asset, "texture", name="charuco_tex", type="2d", file=board_texture_asset(spec, px_per_m))
     ET.SubElement(asset, "material", name="charuco_mat", texture="charuco_tex", specular="0", shininess="0",
                   reflectance="0", rgba="1 1 1 1")
     body = ET.SubElement(parent, "body", name=BOARD_BODY, **pos_quat_attrs(np.asarray(T_parent_board, float)))

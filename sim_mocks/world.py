@@ -30,6 +30,7 @@ import numpy as np  # noqa: E402
 from runtime.contracts.devices import CameraIntrinsics  # noqa: E402
 from runtime.robots.models import ARM_JOINT_NAMES, GRIPPER_JOINT_NAMES, arm_spec  # noqa: E402
 from sim_mocks.scene_state import MjSceneState  # noqa: E402
+from sim_mocks.scenes.assets import compile_mjcf  # noqa: E402
 from sim_mocks.scenes.camera import MJ_TO_CV, camera_spec, intrinsics_matrix  # noqa: E402
 from sim_mocks.scenes.compose import build_scene, build_scene_xml, default_base_pose  # noqa: E402
 from sim_mocks.scenes.objects import sample_layout  # noqa: E402
@@ -61,7 +62,7 @@ class SimWorld:
             root = build_scene(scene_name, MODEL_SEED, self._t_world_base)
             customize(root)
             xml = ET.tostring(root, encoding="unicode")
-        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.model = compile_mjcf(xml)  # a customized scene may name in-memory assets (the board's texture)
         self.data = mujoco.MjData(self.model)
         self.lock = threading.RLock()
         self._render_lock = threading.Lock()

@@ -8,7 +8,8 @@ is in flight at a time (`CameraProcess.busy`), so frames never queue up behind a
 
 The worker is `python -m sim_mocks.franka_sim.render_worker --requests FD --replies FD`, started with
 runtime/child_process.py (SCHED_OTHER, dies with the simulator, in the simulator's process group); the two pipes
-carry multiprocessing Connection messages: first (xml, camera, width, height), then (t_capture, qpos) requests and
+carry multiprocessing Connection messages: first (xml, assets, camera, width, height) (assets: the in-memory files
+the MJCF names, sim_mocks/scenes/assets.py), then (t_capture, qpos) requests and
 None to stop; replies ("ready" | "frame", t_capture, image).
 """
 
@@ -27,6 +28,7 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from runtime import child_process
+from sim_mocks.scenes.assets import assets_named_in, compile_mjcf
 
 log = logging.getLogger(__name__)
 
@@ -35,8 +37,8 @@ def _worker(requests: Connection, replies: Connection) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import mujoco
 
-    xml, camera, width, height = requests.recv()
-    model = mujoco.MjModel.from_xml_string(xml)
+    xml, assets, camera, width, height = requests.recv()
+    model = compile_mjcf(xml, assets)
     data = mujoco.MjData(model)
     renderer = mujoco.Renderer(model, height=height, width=width)
     replies.send(("ready", None, None))
@@ -87,7 +89,7 @@ class CameraProcess:
             os.close(rep_w)
         self._req_send = Connection(req_w, readable=False)
         self._rep_recv = Connection(rep_r, writable=False)
-        self._req_send.send((xml, camera, int(width), int(height)))
+        self._req_send.send((xml, assets_named_in(xml), camera, int(width), int(height)))
         self._start_timeout_s = start_timeout_s
         self.busy = threading.Event()
         self.busy.set()  # until the worker says it is ready

@@ -42,6 +42,7 @@ from franky_sim.mujoco_simulator import FrankaMujocoRobot, MujocoSimulator
 from calibration.board import BoardSpec
 from runtime.robots.models import arm_spec
 from sim_mocks.charuco_in_scene import add_charuco_board, camera_pose, mount_facing_camera
+from sim_mocks.scenes.assets import compile_mjcf
 from sim_mocks.scenes.camera import camera_spec
 from sim_mocks.scenes.compose import add_scene_pieces
 from sim_mocks.scenes.frames import pose
@@ -125,7 +126,7 @@ def build_franka_scene(scene: str = "franka_table", seed: int = 0, initial_q=Non
 def compile_at_start(fs: FrankaScene) -> tuple[mujoco.MjModel, mujoco.MjData]:
     """The scene as it stands, compiled, with the arm at its initial q (where franky-sim starts it); kinematics
     and camera poses computed."""
-    model = mujoco.MjModel.from_xml_string(ET.tostring(fs.sim.scene, encoding="unicode"))
+    model = compile_mjcf(ET.tostring(fs.sim.scene, encoding="unicode"))
     data = mujoco.MjData(model)
     for i, q in enumerate(fs.robot.initial_q, start=1):
         joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{ROBOT_PREFIX}fr3_joint{i}")

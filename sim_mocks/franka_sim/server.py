@@ -47,6 +47,7 @@ from sim_mocks.franka_sim.faults import Fault  # noqa: E402
 from sim_mocks.franka_sim.render_worker import CameraProcess  # noqa: E402
 from sim_mocks.franka_sim.scene import FINGER_BODIES, HAND_MAX_WIDTH, build_franka_scene, tcp_in_world  # noqa: E402
 from sim_mocks.scene_state import MjSceneState  # noqa: E402
+from sim_mocks.scenes.assets import on_disk  # noqa: E402
 from sim_mocks.scenes.camera import camera_spec, intrinsics_matrix  # noqa: E402
 from sim_mocks.scenes.frames import invert  # noqa: E402
 from sim_mocks.sim_state import SimStatePublisher  # noqa: E402
@@ -110,7 +111,8 @@ class FrankaSimServer:
         kwargs = {"hostname_candidates": [self.host]} if self.host else {}
         sim.init()
         self._server = _FaultSimulationServer(sim, **kwargs)
-        self._server.init()  # binds the robot (1337) and gripper (1338) ports, compiles and starts the physics
+        with on_disk(sim.scene):  # franky-sim compiles the tree itself, without in-memory assets (the board's texture)
+            self._server.init()  # binds the robot (1337) and gripper (1338) ports, compiles and starts the physics
         self.robot_server: FaultInjectingRobotServer = self._server.robot_servers[0]
         self.hostname = self.robot_server.hostname
         self.model, self.data = sim.model, sim.data
