@@ -58,10 +58,13 @@ def board_texture_asset(spec: BoardSpec, px_per_m: float = TEXTURE_PX_PER_M) -> 
     """The board image as an in-memory PNG asset (sim_mocks/scenes/assets.py), named by its parameters, for an MJCF
     <texture file=NAME>: nothing is written to disk."""
     key = hashlib.sha1(repr((spec.to_dict(), px_per_m)).encode()).hexdigest()[:12]
+    name = f"charuco_{key}.png"
+    if mjcf_assets.registered(name):  # the name is the parameters: the image is made once per process
+        return name
     ok, png = cv2.imencode(".png", board_image(spec, px_per_m))
     if not ok:
         raise ValueError(f"could not encode the board image of {spec}")
-    return mjcf_assets.register(f"charuco_{key}.png", png.tobytes())
+    return mjcf_assets.register(name, png.tobytes())
 
 
 def add_charuco_board(

@@ -36,6 +36,7 @@ def test_a_registered_texture_compiles_from_memory_and_a_name_is_its_content():
     model = assets.compile_mjcf(TEXTURED_BOX.format(name=name))
     assert model.ntex == 1 and (model.tex_width[0], model.tex_height[0]) == (6, 4)
     assert assets.register(name, _png(200)) == name  # the same bytes again: fine
+    assert assets.registered(name) and not assets.registered("never_registered.png")
     with pytest.raises(ValueError, match="already registered"):
         assets.register(name, _png(10))
     with pytest.raises(ValueError, match="plain file name"):

@@ -39,6 +39,11 @@ def register(name: str, data: bytes) -> str:
     return name
 
 
+def registered(name: str) -> bool:
+    """Whether `name` is registered already (so a generator can skip making its bytes again)."""
+    return name in _REGISTERED
+
+
 def assets_named_in(xml: str) -> dict[str, bytes]:
     """The registered assets whose names appear in `xml` (what a compile of it needs from memory)."""
     return {name: data for name, data in _REGISTERED.items() if name in xml}
