@@ -229,8 +229,12 @@ class ControlSession:
         if st.state == PolicyState.WAITING:
             return False
         self._stale_reaction = None
-        self._latest_chunk = self.p.ensembler.window.newest()
+        newest = self.p.ensembler.window.newest()
         action = self.p.ensembler.action_at(now)
+        # the newest chunk of the rows just combined: the worker adds chunks from its thread, so a chunk can arrive
+        # between the two reads, and the action (its record, its latency) must name the chunk it came from
+        rows = self.p.ensembler.last_rows
+        self._latest_chunk = rows[-1].chunk if rows else newest
         if action is None:
             return False
         if not np.all(np.isfinite(action)):

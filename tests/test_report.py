@@ -33,10 +33,12 @@ LATENCY = (0.05, 0.06, 0.07, 0.09, 0.12)  # s, chunk j observed LATENCY[j % 5] b
 OVER_SPEED = (150, 151, 152)  # states whose joint 2 speed exceeds realman_sim's 72 deg/s
 
 
-def synthetic_session(folder: Path, robot: str = "realman_sim", seconds: float = 3.0) -> Path:
+def synthetic_session(folder: Path, robot: str = "realman_sim", seconds: float = 3.0,
+                      handed_over_late: tuple[int, ...] = ()) -> Path:
     """A recorded session: a 7-joint sine trajectory commanded at 100 Hz and measured 30 ms late; a chunk every
     0.2 s (observed 50 to 120 ms before it arrives), the executed action the AdaptiveEnsembler(K=2, alpha=0.1) output;
-    three safety events. Returns the log folder."""
+    three safety events. The chunks of the policy steps in `handed_over_late` are stamped as arrived before their
+    step but reach the ensembler only after it (the worker's thread was between the two). Returns the log folder."""
     rng = np.random.default_rng(3)
     log = SafetyLog()
     meta = {"robot": robot, "model": "rm75b", "action_frame": "camera", "rotation": "rpy",
@@ -63,13 +65,19 @@ def synthetic_session(folder: Path, robot: str = "realman_sim", seconds: float =
             chunk = ActionChunk(t_obs=t_obs, actions=actions.astype(np.float32), request_id=k, infer_ms=20.0 + k / 50,
                                 t_received=t)
             rec.frame(t_obs, k, rng.integers(0, 256, (8, 8, 3), dtype=np.uint8))
-            rec.chunk(chunk)
-            ens.add(chunk)
+            late = k // 20 in handed_over_late
+            if not late:
+                rec.chunk(chunk)
+                ens.add(chunk)
             action = ens.action_at(t)
-            rec.action(t, action, t_obs)
-            pose = np.eye(4)
-            pose[:3, 3] = [0.4, 0.0, 0.3]
-            rec.target(t, pose)
+            if action is not None:  # the session records the newest chunk the action combined
+                rec.action(t, action, ens.last_rows[-1].chunk.t_obs)
+                pose = np.eye(4)
+                pose[:3, 3] = [0.4, 0.0, 0.3]
+                rec.target(t, pose)
+            if late:
+                rec.chunk(chunk)
+                ens.add(chunk)
     for dt, kind, action in ((0.5, "ik_unreachable", SafetyAction.CLAMP), (1.2, "ik_unreachable", SafetyAction.CLAMP),
                              (2.9, "brake", SafetyAction.BRAKE)):
         log.add(SafetyEvent(kind, "test", T0 + dt, action, "ik" if kind != "brake" else "controller"))
@@ -168,6 +176,19 @@ def test_the_report_draws_every_picture_and_its_figures_are_the_recordings(tmp_p
     # the summary printed is report.md's
     assert f"wrote {folder / 'report.md'}" in out
     assert re.search(r"joint tracking error \(worst joint\), max\s+" + re.escape(f"{joint_deg.max():.5g}") + " deg", out)
+
+
+def test_the_replay_holds_a_chunk_from_its_first_use_not_from_its_arrival_stamp(tmp_path, capsys):
+    log = synthetic_session(tmp_path / "rec", handed_over_late=(3, 7, 8))
+    rec = load_recording(log)
+    late = rec["chunk_t_received"][[3, 7, 8]]
+    assert np.isin(late, rec["action_t"]).all()  # stamped at their step's time, and yet not held at it
+    assert (rec["action_t_obs"][[3, 7, 8]] < rec["chunk_t_obs"][[3, 7, 8]]).all()  # those steps used older ones
+    rc, out, err = report(capsys, log, "--out", tmp_path / "out")
+    assert rc == 0, err
+    figs = figures_from_markdown((tmp_path / "out" / "report.md").read_text())
+    assert figs["policy steps executed"] == 15
+    assert figs["replayed ensemble vs recorded action, max abs difference"] < 1e-6
 
 
 def test_without_the_robot_yaml_the_vendor_limits_are_used_and_k_is_found_from_the_recording(tmp_path, capsys):

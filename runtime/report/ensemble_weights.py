@@ -6,10 +6,10 @@ ensembler (runtime/ensemble/adaptive.py):
 over the (at most K) held chunks that have a row for step time t (runtime/ensemble/alignment.py picks the rows).
 
 Replay: the chunk stream is in the order the ensembler was handed the chunks, so the chunks held at policy step i
-(time action_t[i]) are a prefix of it: every chunk up to the last one with t_received <= action_t[i] or
-t_obs <= action_t_obs[i] (the newest chunk the session held then). The replay feeds an AdaptiveEnsembler that
-prefix, calls action_at(action_t[i]) and reads its rows; the weights are adaptive_weights() of those rows, the
-very function the ensembler combines with. The recomputed action is compared with the recorded one:
+(time action_t[i]) are a prefix of it: every chunk up to the last one with t_obs <= action_t_obs[i] (the newest
+chunk that step combined; held_prefix says why arrival times are not used). The replay feeds an
+AdaptiveEnsembler that prefix, calls action_at(action_t[i]) and reads its rows; the weights are adaptive_weights()
+of those rows, the very function the ensembler combines with. The recomputed action is compared with the recorded one:
 
     replay_error = max_i max_d |a_replay[i, d] - a_recorded[i, d]|   (0 up to float32 rounding when it matches)
 
@@ -58,16 +58,24 @@ class EnsembleWeights:
 
 def held_prefix(chunk_t_obs: np.ndarray, chunk_t_received: np.ndarray, step_t: np.ndarray,
                 step_t_obs: np.ndarray) -> np.ndarray:
-    """n_i = 1 + the last chunk index m with t_received[m] <= step_t[i] or t_obs[m] <= max(step_t_obs[:i+1])
-    (0 if none), non-decreasing over the steps (step_t sorted)."""
+    """n_i = 1 + the last chunk index m with t_obs[m] <= max(step_t_obs[:i+1]) (0 if none), non-decreasing over the
+    steps (step_t sorted). Every step records the t_obs of the newest chunk it combined, and the worker sends one
+    request at a time, so the chunks arrive in t_obs order and those are exactly the chunks held.
+
+    Arrival times are not used when every step has its t_obs: the worker stamps t_received before it hands the
+    chunk over from its thread, so a step a little after t_received may still have run without it. Only a
+    recording whose steps lack t_obs falls back to t_received[m] <= step_t[i] as well."""
     n_steps = len(step_t)
     n = np.zeros(n_steps, dtype=int)
     if n_steps == 0 or len(chunk_t_obs) == 0:
         return n
     seen_obs = np.maximum.accumulate(np.where(np.isfinite(step_t_obs), step_t_obs, -np.inf))
-    by_arrival = np.searchsorted(step_t, np.where(np.isfinite(chunk_t_received), chunk_t_received, np.inf), side="left")
     by_obs = np.searchsorted(seen_obs, np.where(np.isfinite(chunk_t_obs), chunk_t_obs, np.inf), side="left")
-    first_step = np.minimum(by_arrival, by_obs)  # the first step at which chunk m is held
+    first_step = by_obs  # the first step at which chunk m is held
+    if not np.all(np.isfinite(step_t_obs)):
+        by_arrival = np.searchsorted(step_t, np.where(np.isfinite(chunk_t_received), chunk_t_received, np.inf),
+                                     side="left")
+        first_step = np.minimum(by_arrival, by_obs)
     ok = first_step < n_steps
     np.maximum.at(n, first_step[ok], np.arange(1, len(chunk_t_obs) + 1)[ok])
     return np.maximum.accumulate(n)
