@@ -184,7 +184,9 @@ def test_a_full_queue_drops_and_counts_and_never_blocks_the_caller():
             t0 = time.perf_counter()
             tap.state(js(1.0 + i))
             worst = max(worst, time.perf_counter() - t0)
-        assert worst < 0.01, f"a producer call took {worst * 1e3:.1f} ms with the sink stuck"
+        # a blocking call would wait for the gate, which stays shut: any bound far below forever shows it did not
+        # (a tight one only measures how busy the machine is)
+        assert worst < 1.0, f"a producer call took {worst * 1e3:.1f} ms with the sink stuck"
         assert tap.dropped["state"] == 900
     finally:
         gate.set()

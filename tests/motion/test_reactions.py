@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from runtime.contracts import JointState, SafetyAction
+from runtime.motion import timing
 from runtime.motion.controller import MotionController
 from runtime.motion.ik import home_configuration
 from runtime.motion.reactions import REACTIONS, Verdict, carry_out, stronger
@@ -87,18 +88,36 @@ def test_carry_out_gives_the_tables_command(kind, command):
     assert m.calls == ([] if command is None else [(command, "why", 2.0)])
 
 
-def test_laps_tile_the_tick_and_a_skipped_stage_takes_no_time():
+class SteppedClock:
+    """perf_counter_ns for the timer: every read is 1 ns after the last one; `work(ns)` is a stage's own time.
+    A test of what the laps add up to must not hang on the machine's scheduling (a preempted read was 22 us)."""
+
+    def __init__(self) -> None:
+        self.ns = 0
+
+    def __call__(self) -> int:
+        self.ns += 1
+        return self.ns
+
+    def work(self, ns: int) -> None:
+        self.ns += ns
+
+
+def test_laps_tile_the_tick_and_a_skipped_stage_takes_no_time(monkeypatch):
+    clock = SteppedClock()
+    monkeypatch.setattr(timing, "perf_counter_ns", clock)
     tm = StageTimer(capacity=8)
     laps = tm.tick_laps()
     with laps:
         with laps.ik:
-            sum(range(1000))
+            clock.work(5000)
         laps.filter.skip()
         with laps.ruckig:
-            sum(range(1000))
+            clock.work(7000)
     assert tm.count("tick") == 1
     ik, fi, ru, gu, tick = (float(tm.samples_us(s)[0]) for s in ("ik", "filter", "ruckig", "guard", "tick"))
-    assert ik > 0 and ru > 0 and 0 <= fi < ru and gu >= 0
+    # each stage is its work and the one read that ends it; the skipped filter is that read alone
+    assert (ik, fi, ru, gu) == pytest.approx((5.001, 0.001, 7.001, 0.001), abs=1e-9)
     assert ik + fi + ru + gu == pytest.approx(tick, abs=1e-9)
     with pytest.raises(ZeroDivisionError), laps:
         1 / 0
