@@ -4,6 +4,7 @@
                 [--ensembles adaptive,temporal,chunking,none] [--seeds 100000 | 100000-100019 | 5,9,12]
                 [--policy small-model:FILE | scripted] [--workers 2] [--out DIR] [--max-seconds 45]
                 [--latency-ms MS (default: measured)] [--image-size 224] [--no-randomize]
+                [--cfg-scale S] [--ddim-steps N]
 
 Every (instruction, ensemble) pair runs the same --episodes layouts: episode j uses scene seed j of --seeds (a
 start S means S, S+1, ...), so the ensembles are compared on identical scenes (a paired comparison). The default
@@ -85,7 +86,9 @@ def _attempt(job: dict) -> dict:
     variation = SceneVariation.sample(job["seed"]) if job["randomize"] else SceneVariation.none()
     opts = SimTimeOptions(robot=job["robot"], instruction=job["instruction"], seed=job["seed"],
                           duration_s=job["max_seconds"], latency_s=job["latency_s"], policy=job["policy"],
-                          ensemble=job["ensemble"], precision=job["precision"], width=job["size"], height=job["size"],
+                          ensemble=job["ensemble"], precision=job["precision"],
+                          cfg_scale=job.get("cfg_scale"), ddim_steps=job.get("ddim_steps"),
+                          width=job["size"], height=job["size"],
                           prepare_world=variation.apply, whole_frame=job.get("whole_frame", False))
     t0 = time.perf_counter()
     with SimTimeRun(opts) as run:
@@ -108,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="small-model:FILE | scripted | checkpoint:DIR (default: the robot YAML's policy)")
     p.add_argument("--precision", choices=("fp32", "bf16", "auto"), default=None,
                    help="override of the YAML's policy.precision (policy/inference_precision.py)")
+    p.add_argument("--cfg-scale", type=float, default=None, metavar="S",
+                   help="override of the YAML's policy.cfg_scale: classifier-free guidance, on iff > 1")
+    p.add_argument("--ddim-steps", type=int, default=None, metavar="N", help="override of the YAML's policy.ddim_steps")
     p.add_argument("--out", default=None, help="folder for eval.csv / eval.png / eval.json (default runs/eval-ROBOT)")
     add_episode_options(p)
     p.set_defaults(latency_ms=None)
@@ -119,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def measure_policy_latency(robot: str, policy: str | None, instruction: str, seed: int, size: int,
-                           threads: int, precision: str | None = None) -> tuple[float, float | None]:
+                           threads: int, precision: str | None = None,
+                           sampler: dict | None = None) -> tuple[float, float | None]:
     """(latency to simulate in s, measured median in s): the policy's own wall time
     per chunk on the first frame of one layout, as a worker computes it (`threads` torch threads), rounded up to
     1 ms (runtime/sim_time/latency.py: measure_latency). One number for the whole evaluation, so every episode is
@@ -133,7 +140,7 @@ def measure_policy_latency(robot: str, policy: str | None, instruction: str, see
     torch.set_num_threads(threads)
     try:
         opts = SimTimeOptions(robot=robot, instruction=instruction, seed=seed, latency_s=None, policy=policy,
-                              precision=precision, width=size, height=size)
+                              precision=precision, width=size, height=size, **(sampler or {}))
         with SimTimeRun(opts) as run:
             run.build()
             return run.latency_s, run.measured_latency_s
@@ -175,6 +182,16 @@ def main(argv: list[str] | None = None) -> int:
         return fail(str(e))
     if len(set(instructions)) != len(instructions):
         return fail("--instructions: an instruction is repeated")
+    sampler = {k: v for k, v in (("cfg_scale", args.cfg_scale), ("ddim_steps", args.ddim_steps)) if v is not None}
+    if sampler:
+        if pol.source == "scripted":
+            return fail("--cfg-scale / --ddim-steps set a diffusion model's sampler; the scripted policy samples nothing")
+        try:
+            from runtime.sim_time.session import SimTimeOptions, SimTimeRun  # placo and zenoh: only for these checks
+
+            SimTimeRun(SimTimeOptions(robot=args.robot, policy=args.policy, **sampler))  # checks them, builds nothing
+        except LaunchError as e:
+            return fail(f"--{str(e).replace('_', '-', 1)}")
     out = Path(args.out) if args.out else Path("runs") / f"eval-{cfg.name}"
     out.mkdir(parents=True, exist_ok=True)
 
@@ -184,16 +201,17 @@ def main(argv: list[str] | None = None) -> int:
     threads = max(1, len(os.sched_getaffinity(0)) // min(args.workers, n_jobs))  # torch threads per worker
     if args.latency_ms is None:
         latency_s, measured = measure_policy_latency(args.robot, args.policy, instructions[0], seeds[0],
-                                                     args.image_size, threads, args.precision)
+                                                     args.image_size, threads, args.precision, sampler)
         args.latency_ms = latency_s * 1e3
         print(f"cogact-eval: simulated policy latency {args.latency_ms:.0f} ms (measured median "
               f"{(measured or 0.0) * 1e3:.1f} ms per chunk, {threads} torch threads)", file=sys.stderr)
     jobs = [{"instruction": ins, "ensemble": ens, "seed": seed, "robot": args.robot, "policy": args.policy,
              "max_seconds": args.max_seconds, "latency_s": args.latency_ms / 1e3, "size": args.image_size,
              "randomize": not args.no_randomize, "precision": args.precision,
-             "threads": threads, "whole_frame": args.whole_frame}
+             "threads": threads, "whole_frame": args.whole_frame, **sampler}
             for seed in seeds for ins in instructions for ens in ensembles]
     policy_name = (args.policy or f"{pol.source} (robot YAML)") + (f", {args.precision}" if args.precision else "")
+    policy_name += "".join(f", {k.replace('_', ' ')} {v:g}" for k, v in sampler.items())
     print(f"cogact-eval: {len(jobs)} episodes on {cfg.name}, policy {policy_name}: {len(instructions)} instructions x "
           f"{len(ensembles)} ensembles x {args.episodes} layouts (seeds {seeds[0]}..{seeds[-1]}), "
           f"{args.workers} processes -> {out}", file=sys.stderr)
@@ -216,7 +234,8 @@ def main(argv: list[str] | None = None) -> int:
         "robot": cfg.name, "policy": policy_name, "instructions": instructions, "ensembles": ensembles,
         "seeds": seeds, "episodes_per_cell": args.episodes, "latency_ms": args.latency_ms,
         "image_size": args.image_size, "whole_frame": args.whole_frame, "randomize": not args.no_randomize,
-        "max_seconds": args.max_seconds,
+        "max_seconds": args.max_seconds, "cfg_scale": sampler.get("cfg_scale", pol.cfg_scale),
+        "ddim_steps": sampler.get("ddim_steps", pol.ddim_steps),
         "simulated_s": round(sim_total, 1), "wall_s": round(wall, 1),
         "cells": [{"instruction": c.instruction, "ensemble": c.ensemble, "episodes": c.episodes,
                    "successes": c.successes, "ci95": list(c.ci)} for c in cells],

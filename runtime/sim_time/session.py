@@ -30,6 +30,7 @@ from typing import Any, Callable
 import numpy as np
 
 from drivers.mujoco_inprocess import MujocoInProcessDriver
+from policy.sampler_options import sampler_options
 from policy.transport.client import InProcessPolicyClient
 from runtime.app import LaunchError, make_policy_client, resolve_policy_override
 from runtime.config import load_robot_config
@@ -114,6 +115,8 @@ class SimTimeOptions:
     policy: str | None = None  # override: scripted | small-model:FILE | checkpoint:DIR | tcp/HOST:PORT
     ensemble: str | None = None  # override of policy.ensemble.kind: adaptive | temporal | chunking | none
     precision: str | None = None  # override of policy.precision: fp32 | bf16 | auto
+    cfg_scale: float | None = None  # override of policy.cfg_scale (classifier-free guidance; > 1 turns it on)
+    ddim_steps: int | None = None  # override of policy.ddim_steps
     width: int = DEFAULT_IMAGE[0]
     height: int = DEFAULT_IMAGE[1]
     status: bool = False  # live status line (simulated seconds)
@@ -175,6 +178,15 @@ class SimTimeRun:
             if opts.precision not in ("fp32", "bf16", "auto"):
                 raise LaunchError(f"precision {opts.precision!r}: expected one of fp32, bf16, auto")
             base = base.model_copy(update={"policy": base.policy.model_copy(update={"precision": opts.precision})})
+        sampler = {k: v for k, v in (("cfg_scale", opts.cfg_scale), ("ddim_steps", opts.ddim_steps)) if v is not None}
+        if sampler:
+            try:
+                sampler = sampler_options(sampler)  # the checks a policy server makes of a request's settings
+            except ValueError as e:
+                raise LaunchError(str(e)) from None
+            if sampler.get("ddim_steps", 1) > 100:  # the robot YAML's bound (PolicyConfig.ddim_steps)
+                raise LaunchError(f"ddim_steps must be at most 100, got {sampler['ddim_steps']}")
+            base = base.model_copy(update={"policy": base.policy.model_copy(update=sampler)})
         if opts.expert_labels and (base.policy.source == "scripted"
                                    or getattr(opts.recorder, "label_period_s", None) is None):
             raise LaunchError("expert labels need a learned policy to label (not the scripted one) and a recorder "

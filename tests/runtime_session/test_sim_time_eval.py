@@ -71,12 +71,30 @@ def test_the_inference_precision_is_switched_per_run():
         SimTimeRun(SimTimeOptions(robot="realman_sim", precision="half"))
 
 
+def test_the_sampler_is_switched_per_run():
+    """--cfg-scale / --ddim-steps reach the run's policy settings, which make_policy_client sends with every request."""
+    pol = SimTimeRun(SimTimeOptions(robot="realman_sim", cfg_scale=3.0, ddim_steps=5)).cfg.policy
+    assert (pol.cfg_scale, pol.ddim_steps) == (3.0, 5)
+    pol = SimTimeRun(SimTimeOptions(robot="realman_sim", cfg_scale=1.0)).cfg.policy
+    assert (pol.cfg_scale, pol.ddim_steps) == (1.0, 10)  # guidance off; the YAML's steps
+    default = SimTimeRun(SimTimeOptions(robot="realman_sim")).cfg.policy
+    assert (default.cfg_scale, default.ddim_steps) == (1.5, 10)  # the YAML's
+    for bad, field in (({"cfg_scale": -1.0}, "cfg_scale"), ({"cfg_scale": float("nan")}, "cfg_scale"),
+                       ({"ddim_steps": 0}, "ddim_steps"), ({"ddim_steps": 101}, "ddim_steps")):
+        with pytest.raises(LaunchError, match=field):
+            SimTimeRun(SimTimeOptions(robot="realman_sim", **bad))
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--ensembles", "adaptive,median"], "--ensembles"),
     (["--instructions", "put the gold block on the blue plate"], "gold"),
     (["--policy", "small-model:/nonexistent/small_policy.pt"], "does not exist"),
     (["--episodes", "0"], "--episodes 0"),
     (["--seeds", "3-4", "--episodes", "5"], "--seeds"),
+    (["--cfg-scale", "-1"], "--cfg-scale must be a finite number >= 0, got -1.0"),
+    (["--ddim-steps", "0"], "--ddim-steps must be an integer >= 1, got 0"),
+    (["--ddim-steps", "500"], "--ddim-steps must be at most 100, got 500"),
+    (["--policy", "scripted", "--cfg-scale", "3"], "the scripted policy samples nothing"),
 ])
 def test_refusals_name_the_problem_before_anything_runs(tmp_path, capsys, argv, message):
     rc = main(["--robot", "realman_sim", "--out", str(tmp_path / "e")] + argv)
