@@ -13,12 +13,16 @@
 #    weights saved in bfloat16; two stages of STEPS steps (the second resumes from the first's saved model);
 # 3. stage 3: franka_sim demonstrations as its profile frames them now (the workspace crop, 160 attempts, seeds
 #    0..159) with realman_sim's (120 attempts, seeds 0..119), STEPS3 steps from stage 2's model, stage 2's statistics;
-# 4. the model copied to WORK_DIR/cogact_small_sim.pt (copy it over policy/weights/ to ship it).
+# 4. stage 4: more expert demonstrations of both arms (franka_sim 80 attempts, seeds 160..239, through the crop;
+#    realman_sim 80 attempts, seeds 400..479), STEPS4 steps from stage 3's model on stage 3's and these episodes
+#    together (lr 1.5e-4), stage 2's statistics;
+# 5. the model copied to WORK_DIR/cogact_small_sim.pt (copy it over policy/weights/ to ship it).
 #
 # Held out of training entirely (the language-generalisation test of cogact-eval):
 #   "put the green block on the yellow plate", "put the yellow block on the blue plate".
 # Measured on the 2-core development VMs: demonstrations ~20 min, training 45 + 39 min (Intel, bf16 on AMX); stage 3
-# demonstrations 9 + 5 min, training 33 min (AMD EPYC, fp32: no bf16 units) (see the closing notes of issue 11).
+# demonstrations 9 + 5 min, training 33 min (AMD EPYC, fp32: no bf16 units); stage 4 demonstrations ~5 + 4 min,
+# training 42 min (AMD EPYC, fp32) (see the closing notes of issue 11).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-runs/sim_policy}
@@ -27,6 +31,7 @@ TRAIN="put the red block on the blue plate; put the red block on the yellow plat
 declare -A EPISODES=([franka_sim]=240 [realman_sim]=180)
 STEPS=${STEPS:-5000}  # per stage (1 and 2)
 STEPS3=${STEPS3:-2000}
+STEPS4=${STEPS4:-2000}
 
 for robot in franka_sim realman_sim; do
   if [ ! -f "$WORK/demos/$robot/demos.json" ]; then
@@ -60,5 +65,21 @@ done
   --save-every 500 --max-cache-mb 2048 --steps "$STEPS3" --output "$WORK/train_stage3" \
   --small-model "$WORK/train/model/small_policy.pt" --seed 5
 
-cp "$WORK/train_stage3/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
-echo "model: $WORK/cogact_small_sim.pt ($(du -h "$WORK/cogact_small_sim.pt" | cut -f1)); loss curves: $WORK/train/loss_curve.png (stages 1-2), $WORK/train_stage3/loss_curve.png"
+# stage 4: more expert demonstrations of both arms, on seeds stage 3 did not use, trained on with stage 3's
+declare -A SEED4=([franka_sim]=160 [realman_sim]=400)
+for robot in franka_sim realman_sim; do
+  if [ ! -f "$WORK/demos_stage4/$robot/demos.json" ]; then
+    rm -rf "$WORK/demos_stage4/$robot"
+    "$BIN/cogact-demos" --robot "$robot" --out "$WORK/demos_stage4/$robot" --episodes 80 --seed "${SEED4[$robot]}" \
+      --instructions "$TRAIN" --image-size 128 --workers 2
+  fi
+done
+"$BIN/cogact-train" --episodes "$WORK/demos_stage3/franka_sim" "$WORK/demos_stage3/realman_sim" \
+  "$WORK/demos_stage4/franka_sim" "$WORK/demos_stage4/realman_sim" \
+  --dataset-name cogact_sim --statistics "$WORK/train/dataset_statistics.json" --unnorm-key cogact_sim --batch-size 32 \
+  --lr 1.5e-4 --repeats 4 --augment-shift 6 --precision auto --weights-dtype bfloat16 --aux-chunk-weight 1.0 \
+  --save-every 500 --max-cache-mb 3072 --steps "$STEPS4" --output "$WORK/train_stage4" \
+  --small-model "$WORK/train_stage3/model/small_policy.pt" --seed 7
+
+cp "$WORK/train_stage4/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
+echo "model: $WORK/cogact_small_sim.pt ($(du -h "$WORK/cogact_small_sim.pt" | cut -f1)); loss curves: $WORK/train/loss_curve.png (stages 1-2), $WORK/train_stage3/loss_curve.png, $WORK/train_stage4/loss_curve.png"
