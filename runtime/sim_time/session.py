@@ -34,7 +34,7 @@ from policy.sampler_options import sampler_options
 from policy.transport.client import InProcessPolicyClient
 from runtime.app import LaunchError, make_policy_client, resolve_policy_override
 from runtime.config import load_robot_config
-from runtime.config.schema import CameraConfig, EnsembleConfig, MujocoDriver
+from runtime.config.schema import CameraConfig, EnsembleConfig, MujocoDriver, PolicyConfig
 from runtime.contracts import JointState, Observation
 from runtime.contracts.devices import Gripper
 from runtime.motion.frames import ActionFrame
@@ -184,8 +184,9 @@ class SimTimeRun:
                 sampler = sampler_options(sampler)  # the checks a policy server makes of a request's settings
             except ValueError as e:
                 raise LaunchError(str(e)) from None
-            if sampler.get("ddim_steps", 1) > 100:  # the robot YAML's bound (PolicyConfig.ddim_steps)
-                raise LaunchError(f"ddim_steps must be at most 100, got {sampler['ddim_steps']}")
+            most = next(m.le for m in PolicyConfig.model_fields["ddim_steps"].metadata if hasattr(m, "le"))
+            if sampler.get("ddim_steps", 1) > most:  # the robot YAML's own bound, read from its schema
+                raise LaunchError(f"ddim_steps must be at most {most}, got {sampler['ddim_steps']}")
             base = base.model_copy(update={"policy": base.policy.model_copy(update=sampler)})
         if opts.expert_labels and (base.policy.source == "scripted"
                                    or getattr(opts.recorder, "label_period_s", None) is None):
