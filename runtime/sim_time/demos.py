@@ -27,6 +27,11 @@ With --learner SPEC (a learned policy, as cogact-run's --policy takes it) the co
 the action it would have taken from the same observation, and every episode is kept whatever the learner did (the
 labels are the expert's); the success rate printed and logged is the learner's. cogact-train fine-tunes on these
 episodes together with the expert's own.
+
+With --dart SIGMA_CM the command collects DART data instead (runtime/sim_time/dart.py): the scripted expert drives
+with bursts of noise added to its chunks' translation (SIGMA_CM: the per-axis standard deviation of a burst's shift,
+centimetres per policy step), and every step is labelled with the expert's clean action for the state the noise led
+to. Only the successful episodes are kept, as for the expert's own; the success rate printed is the noisy expert's.
 """
 
 from __future__ import annotations
@@ -52,17 +57,19 @@ def _episode(job: dict) -> dict:
     from runtime.config import load_robot_config  # pydantic and yaml: loaded in the worker
     from runtime.sim_time.episode_writer import EpisodeCollector  # torch (policy.episodes): loaded in the worker
     from runtime.sim_time.session import SimTimeOptions, SimTimeRun  # placo and zenoh: loaded in the worker
+    from runtime.sim_time.dart import DartNoise  # light; with the session's imports, in the worker
     from sim_mocks.randomize import SceneVariation  # MuJoCo: loaded in the worker, after MUJOCO_GL is set
 
     variation = SceneVariation.sample(job["seed"]) if job["randomize"] else SceneVariation.none()
     learner = job.get("learner")
-    # DAgger: each step labelled with the expert's row for it, at the profile's policy period (the ensembler's)
-    period = load_robot_config(job["robot"]).config.rates.policy_period_s if learner else None
+    dart = DartNoise(sigma_m=job["dart_cm"] / 100.0) if job.get("dart_cm") is not None else None
+    # DAgger and DART: each step labelled with the expert's row for it, at the profile's policy period (the ensembler's)
+    period = load_robot_config(job["robot"]).config.rates.policy_period_s if learner or dart else None
     collector = EpisodeCollector(job["instruction"], label_period_s=period)
     opts = SimTimeOptions(robot=job["robot"], instruction=job["instruction"], seed=job["seed"],
                           duration_s=job["max_seconds"], latency_s=job["latency_s"], policy=learner or "scripted",
                           width=job["size"], height=job["size"], recorder=collector, prepare_world=variation.apply,
-                          expert_labels=learner is not None, whole_frame=job.get("whole_frame", False))
+                          expert_labels=learner is not None, whole_frame=job.get("whole_frame", False), dart=dart)
     t0 = time.perf_counter()
     with SimTimeRun(opts) as run:
         res = run.run()
@@ -70,14 +77,19 @@ def _episode(job: dict) -> dict:
         row = {"index": job["index"], "seed": job["seed"], "instruction": job["instruction"], "success": success,
                "steps": len(collector), "sim_s": round(res.sim_s, 3), "wall_s": round(time.perf_counter() - t0, 2),
                "end": res.outcome.reason, "exit_code": int(res.outcome.code), "variation": variation.as_dict()}
+        if run.dart_client is not None:
+            noise = run.dart_client.process
+            row["dart_perturbed_requests"] = [noise.perturbed, noise.requests]
         episode = None
         if (success or learner) and len(collector):
             episode = collector.episode({
                 "robot": run.cfg.name, "seed": job["seed"], "action_frame": run.cfg.policy.action_frame,
                 "rotation": run.cfg.policy.rotation, "action_period_s": run.cfg.rates.policy_period_s,
                 "control_hz": run.cfg.rates.control_hz, "latency_s": run.latency_s, "sim_time": True,
-                "source": "scripted expert through the runtime (cogact-demos)" if not learner else
-                          f"{learner} driving, scripted expert labels (cogact-demos --learner, DAgger)",
+                "source": (f"{learner} driving, scripted expert labels (cogact-demos --learner, DAgger)" if learner
+                           else "scripted expert with noise driving, its clean labels (cogact-demos --dart, DART)"
+                           if dart else "scripted expert through the runtime (cogact-demos)"),
+                "dart": None if dart is None else dart.as_dict(),
                 "learner_success": success if learner else None,
                 "T_base_cam": None if run.t_base_cam is None else run.t_base_cam.tolist(),
                 "T_base_cam_true": run.t_base_cam_true.tolist(), "variation": variation.as_dict(),
@@ -99,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--learner", default=None, metavar="SPEC",
                    help="DAgger: this learned policy (small-model:FILE, checkpoint:DIR) drives and the expert labels "
                         "every step; every episode is kept")
+    p.add_argument("--dart", type=float, default=None, metavar="SIGMA_CM",
+                   help="DART: the expert drives with bursts of noise on its translation (per-axis sigma, cm per "
+                        "policy step) and labels every step with its clean action; the successful episodes are kept")
     return p
 
 
@@ -131,6 +146,15 @@ def main(argv: list[str] | None = None) -> int:
             return fail("--learner: the scripted expert labels the episodes; name a learned policy to drive them")
         if learner.source in ("small_model", "checkpoint") and not Path(learner.checkpoint).exists():
             return fail(f"--learner {args.learner}: {learner.checkpoint} does not exist")
+    if args.dart is not None:
+        if args.learner is not None:
+            return fail("--dart and --learner: DART perturbs the expert, DAgger hands the arm to a learner; pick one")
+        try:
+            from runtime.sim_time.dart import DartNoise  # light; only for --dart
+
+            DartNoise(sigma_m=args.dart / 100.0)
+        except ValueError as e:
+            return fail(f"--dart {args.dart}: {e}")
     try:
         instructions = select_instructions(args.instructions, cfg.sim.scene)
     except ValueError as e:
@@ -164,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [{"index": i, "seed": args.seed + i, "instruction": instructions[i % len(instructions)],
              "robot": args.robot, "max_seconds": args.max_seconds, "latency_s": args.latency_ms / 1e3,
              "size": args.image_size, "randomize": not args.no_randomize, "learner": args.learner,
-             "whole_frame": args.whole_frame}
+             "whole_frame": args.whole_frame, "dart_cm": args.dart}
             for i in range(args.episodes)]
     print(f"cogact-demos: {args.episodes} attempts on {cfg.name} ({len(instructions)} instructions, seeds "
           f"{args.seed}..{args.seed + args.episodes - 1}, {args.workers} processes) -> {out}", file=sys.stderr)
@@ -194,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         per[r["instruction"]].append(r["success"])
     summary = {
-        "robot": cfg.name, "episodes": len(rows), "kept": kept, "learner": args.learner,
+        "robot": cfg.name, "episodes": len(rows), "kept": kept, "learner": args.learner, "dart_sigma_cm": args.dart,
         "expert_success_rate": None if args.learner else kept / len(rows),
         "learner_success_rate": sum(r["success"] for r in rows) / len(rows) if args.learner else None,
         "per_instruction": {k: {"attempts": len(v), "successes": sum(v)} for k, v in per.items()},
@@ -206,7 +230,9 @@ def main(argv: list[str] | None = None) -> int:
     log = out / ("demos.json" if not args.append else f"demos_{first:04d}.json")
     log.write_text(json.dumps(summary, indent=1))
     wins = sum(r["success"] for r in rows)
-    who = f"learner ({args.learner}, expert labels)" if args.learner else "expert"
+    who = (f"learner ({args.learner}, expert labels)" if args.learner
+           else f"expert with DART noise (sigma {args.dart} cm per step, clean labels)" if args.dart is not None
+           else "expert")
     print(f"{who} success: {wins}/{len(rows)} = {100 * wins / len(rows):.1f} % "
           f"({sim_total:.0f} simulated s in {wall:.0f} s wall = {sim_total / wall:.1f}x real time)", file=sys.stderr)
     for k, v in per.items():

@@ -126,6 +126,8 @@ class SimTimeOptions:
     whole_frame: bool = False  # ignore the profile camera's crop: the whole frame's centre square
     expert_labels: bool = False  # DAgger: the scripted expert labels every observation of the (learned) policy for
     # the recorder's expert_chunk (runtime/sim_time/expert_labels.py)
+    dart: Any = None  # DART (runtime/sim_time/dart.py's DartNoise): the scripted expert drives with this noise added
+    # and its clean chunks go to the recorder's expert_chunk as labels
 
 
 @dataclass
@@ -192,6 +194,11 @@ class SimTimeRun:
                                    or getattr(opts.recorder, "label_period_s", None) is None):
             raise LaunchError("expert labels need a learned policy to label (not the scripted one) and a recorder "
                               "that takes them (EpisodeCollector with label_period_s)")
+        if opts.dart is not None and (base.policy.source != "scripted" or opts.expert_labels
+                                      or getattr(opts.recorder, "label_period_s", None) is None):
+            raise LaunchError("DART noise perturbs the scripted expert (not a learned policy, nor with DAgger's expert "
+                              "labels) and needs a recorder that takes its clean labels (EpisodeCollector with "
+                              "label_period_s)")
         if base.sim is None:
             raise LaunchError(f"{self.loaded.path}: simulated time needs a sim profile (a `sim:` section naming the "
                               "scene), e.g. --robot realman_sim or franka_sim")
@@ -259,6 +266,7 @@ class SimTimeRun:
                 inner.timeout = None  # wall time is free here; SimLatencyClient applies the timeout in sim time
 
         self.measured_latency_s: float | None = None
+        self.dart_client: Any = None  # the NoisyExpertClient of a DART episode (its noise process's counts)
         latency = opts.latency_s
         if latency is None:
             first = camera.grab()
@@ -267,6 +275,10 @@ class SimTimeRun:
             from runtime.sim_time.expert_labels import ExpertLabelClient  # light; only for DAgger episodes
 
             inner = ExpertLabelClient(inner, self._expert(), opts.recorder.expert_chunk)
+        if opts.dart is not None:  # likewise after the latency measurement: the noise stream starts with the episode
+            from runtime.sim_time.dart import NoisyExpertClient  # light; only for DART episodes
+
+            inner = self.dart_client = NoisyExpertClient(inner, opts.dart, self.seed, opts.recorder.expert_chunk)
         client = SimLatencyClient(inner, clock, latency, needs_images=pol.source != "scripted")
         self.closers.append(client.close)
         client.timeout = pol.request_timeout_s
