@@ -13,6 +13,7 @@ from runtime.sim_time.demos import main
 from runtime.sim_time.episode_writer import EpisodeCollector
 from runtime.sim_time.expert_labels import ExpertLabelClient
 from runtime.sim_time.session import SimTimeOptions, SimTimeRun
+from tests.runtime_session.expert_label_spy import spy_on_expert_chunks
 
 PERIOD = 0.2
 
@@ -87,14 +88,7 @@ def test_a_dagger_episode_records_the_expert_rows_on_the_learners_states(tmp_pat
 
     path = save_small_policy(build_small_policy(0), tmp_path / "small.pt")  # untrained: it wanders
     col = EpisodeCollector("put the red block on the blue plate", label_period_s=PERIOD)
-    chunks: dict[float, np.ndarray] = {}
-    take = col.expert_chunk
-
-    def spy(t_obs: float, actions: np.ndarray) -> None:
-        chunks[t_obs] = actions.copy()
-        take(t_obs, actions)
-
-    col.expert_chunk = spy
+    chunks = spy_on_expert_chunks(col)
     opts = SimTimeOptions(robot="realman_sim", instruction=col.instruction, seed=4, duration_s=2.0, latency_s=0.1,
                           policy=f"small-model:{path}", width=64, height=64, recorder=col, expert_labels=True)
     with SimTimeRun(opts) as run:

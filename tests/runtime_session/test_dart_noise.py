@@ -13,6 +13,7 @@ from runtime.sim_time.dart import BurstNoise, DartNoise, NoisyExpertClient
 from runtime.sim_time.demos import main
 from runtime.sim_time.episode_writer import EpisodeCollector
 from runtime.sim_time.session import SimTimeOptions, SimTimeRun
+from tests.runtime_session.expert_label_spy import spy_on_expert_chunks
 
 PERIOD = 0.2
 
@@ -91,14 +92,7 @@ def test_bad_noise_settings_are_refused(kwargs, message):
 
 def test_a_dart_episode_records_clean_expert_rows_off_the_applied_path():
     col = EpisodeCollector("put the red block on the blue plate", label_period_s=PERIOD)
-    chunks: dict[float, np.ndarray] = {}
-    take = col.expert_chunk
-
-    def spy(t_obs: float, actions: np.ndarray) -> None:
-        chunks[t_obs] = actions.copy()
-        take(t_obs, actions)
-
-    col.expert_chunk = spy
+    chunks = spy_on_expert_chunks(col)
     noise = DartNoise(sigma_m=0.01, p_start=0.5, p_stop=0.3)
     opts = SimTimeOptions(robot="franka_sim", instruction=col.instruction, seed=21, duration_s=4.0, latency_s=0.05,
                           policy="scripted", width=64, height=64, recorder=col, dart=noise)
