@@ -60,10 +60,21 @@ class Task:
     target: str  # body name of where it goes
 
 
+# Why a task is not done, in a word each (TaskStatus.why), from the first check that fails; the order of the checks
+# follows the task: get the object to the target, set it down there, let go of it, let it come to rest.
+NOT_AT_TARGET = "not_at_target"  # too far from the plate's centre / the cup's axis, or not inside the basket
+NOT_SET_DOWN = "not_set_down"  # over the target but not resting on / in it (too high, tipped over)
+STILL_HELD = "still_held"  # in place, the gripper still holds it
+STILL_MOVING = "still_moving"  # in place and released, not yet at rest
+DONE = "done"
+WHY_NOT_DONE = (NOT_AT_TARGET, NOT_SET_DOWN, STILL_HELD, STILL_MOVING)
+
+
 @dataclass(frozen=True)
 class TaskStatus:
     success: bool
     detail: str
+    why: str  # DONE, or one of WHY_NOT_DONE
 
 
 class SceneState(Protocol):
@@ -136,28 +147,32 @@ def check_task(task: Task, state: SceneState) -> TaskStatus:
 
     if task.kind == "block_on_plate":
         if horizontal > PLATE_RADIUS - 0.01:
-            return TaskStatus(False, f"{task.obj} is {horizontal * 100:.1f} cm from the centre of {task.target}")
+            return TaskStatus(False, f"{task.obj} is {horizontal * 100:.1f} cm from the centre of {task.target}",
+                              NOT_AT_TARGET)
         if abs(offset[2] - PLATE_THICKNESS) > 0.015 or _tilt_deg(obj) > MAX_TILT_DEG:
-            return TaskStatus(False, f"{task.obj} is not resting on {task.target} (height {offset[2] * 100:.1f} cm)")
+            return TaskStatus(False, f"{task.obj} is not resting on {task.target} (height {offset[2] * 100:.1f} cm)",
+                              NOT_SET_DOWN)
     elif task.kind == "cup_in_cup":
         if _tilt_deg(obj) > MAX_TILT_DEG or _tilt_deg(target) > MAX_TILT_DEG:
-            return TaskStatus(False, f"{task.obj} or {task.target} is tipped over")
+            return TaskStatus(False, f"{task.obj} or {task.target} is tipped over", NOT_SET_DOWN)
         if horizontal > 0.015:
-            return TaskStatus(False, f"{task.obj} is {horizontal * 100:.1f} cm off the axis of {task.target}")
+            return TaskStatus(False, f"{task.obj} is {horizontal * 100:.1f} cm off the axis of {task.target}",
+                              NOT_AT_TARGET)
         if not 0.0 < offset[2] < CUP_HEIGHT:
-            return TaskStatus(False, f"{task.obj}'s bottom is {offset[2] * 100:.1f} cm above {task.target}'s bottom")
+            return TaskStatus(False, f"{task.obj}'s bottom is {offset[2] * 100:.1f} cm above {task.target}'s bottom",
+                              NOT_SET_DOWN)
     elif task.kind == "block_in_basket":
         local = np.linalg.inv(target) @ np.append(obj[:3, 3] + obj[:3, 2] * BLOCK_SIZE / 2, 1.0)
         inner = BASKET_HALF - BASKET_WALL
         if max(abs(local[0]), abs(local[1])) > inner or not 0.0 < local[2] < BASKET_HEIGHT:
-            return TaskStatus(False, f"{task.obj} is not inside {task.target}")
+            return TaskStatus(False, f"{task.obj} is not inside {task.target}", NOT_AT_TARGET)
     else:  # pragma: no cover - parse_instruction only makes the kinds above
         raise UnknownTaskError(f"no checker for task kind {task.kind!r}")
     if held:
-        return TaskStatus(False, f"{task.obj} is in place but still held by the gripper")
+        return TaskStatus(False, f"{task.obj} is in place but still held by the gripper", STILL_HELD)
     if moving:
-        return TaskStatus(False, f"{task.obj} is in place but still moving")
-    return TaskStatus(True, f"{task.obj} is {'on' if task.kind == 'block_on_plate' else 'in'} {task.target}")
+        return TaskStatus(False, f"{task.obj} is in place but still moving", STILL_MOVING)
+    return TaskStatus(True, f"{task.obj} is {'on' if task.kind == 'block_on_plate' else 'in'} {task.target}", DONE)
 
 
 class TaskChecker:

@@ -30,7 +30,8 @@ from sim_mocks.scenes import (  # noqa: E402
 )
 from sim_mocks.scenes.frames import pose  # noqa: E402
 from sim_mocks.scenes.objects import BLOCK_SIZE, CUP_HEIGHT, GAP, PLATE_THICKNESS  # noqa: E402
-from sim_mocks.tasks import TaskChecker, UnknownTaskError, parse_instruction  # noqa: E402
+from sim_mocks.tasks import (DONE, NOT_AT_TARGET, NOT_SET_DOWN, STILL_HELD, TaskChecker,  # noqa: E402
+                             UnknownTaskError, parse_instruction)
 from sim_mocks.world import SimWorld  # noqa: E402
 
 SCENE_NAMES = ["realman_table", "franka_table"]
@@ -314,8 +315,12 @@ def test_block_on_plate_success_and_failure(world: SimWorld) -> None:
     world.reset(1)
     checker = TaskChecker(world, "put the red block on the blue plate")
     status = checker.status()
-    assert not status.success and "from the centre" in status.detail
+    assert not status.success and "from the centre" in status.detail and status.why == NOT_AT_TARGET
     plate = world.object_poses()["blue_plate"]
+    over_plate = plate.copy()
+    over_plate[:3, 3] += plate[:3, 2] * 0.06  # over its centre, in the air: at the target, not set down
+    world.set_object_pose("red_block", over_plate)
+    assert checker.status().why == NOT_SET_DOWN, checker.status().detail
     on_plate = plate.copy()
     on_plate[:3, 3] += plate[:3, 2] * (PLATE_THICKNESS + 0.002)
     world.set_object_pose("red_block", on_plate)
@@ -333,13 +338,13 @@ def test_block_held_over_the_plate_is_not_success(world: SimWorld) -> None:
     drive_tcp(world, kin, plate + [0, 0, PLATE_THICKNESS + BLOCK_SIZE / 2 + 0.001], r, 1.0)
     _settle(world, 0.3)
     status = TaskChecker(world, "put the red block on the blue plate").status()
-    assert not status.success and "held" in status.detail
+    assert not status.success and "held" in status.detail and status.why == STILL_HELD
     world.set_gripper(1.0)
     _settle(world, 0.5)
     drive_tcp(world, kin, plate + [0, 0, 0.15], r, 1.0)
     _settle(world, 0.3)
     status = TaskChecker(world, "put the red block on the blue plate").status()
-    assert status.success, status.detail
+    assert status.success and status.why == DONE, status.detail
 
 
 def test_cup_into_cup_and_block_in_basket(world: SimWorld) -> None:

@@ -19,6 +19,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from sim_mocks.tasks import NOT_AT_TARGET, NOT_SET_DOWN, STILL_HELD, STILL_MOVING
+
 Z95 = 1.959963984540054
 ALL = "all"
 
@@ -101,6 +103,29 @@ def format_progress(rows: Sequence[dict], instructions: Sequence[str], ensembles
         if ins == "all":
             lines.append("-" * len(head))
         lines.append(f"{ins[:36]:<36} " + " ".join(cells))
+    return "\n".join(lines)
+
+
+ENDINGS = {NOT_AT_TARGET: "not at the target", NOT_SET_DOWN: "over it, not set down",
+           STILL_HELD: "in place, still held", STILL_MOVING: "in place, still moving"}
+
+
+def format_endings(rows: Sequence[dict], ensembles: Sequence[str]) -> str:
+    """Per ensemble: where the attempts that did not finish ended, by the task checker's first failing check
+    (sim_mocks/tasks.py WHY_NOT_DONE, in the order a pick-and-place passes them), split by whether the object was
+    grasped: an ungrasped object "not at the target" was never carried, a grasped one was carried and lost or put
+    down elsewhere. Rows without an `end_state` (an attempt that ended by a fault) are left out."""
+    lines = []
+    for e in ensembles:
+        mine = [r for r in rows if r["ensemble"] == e and not r.get("success") and r.get("end_state")]
+        parts = []
+        for code, words in ENDINGS.items():
+            ended = [r for r in mine if r["end_state"] == code]
+            if not ended:
+                continue
+            grasped = sum(bool(r.get("grasped")) for r in ended)
+            parts.append(f"{words} {len(ended)} ({grasped} grasped)")
+        lines.append(f"{e}: {len(mine)} unfinished: " + ("; ".join(parts) if parts else "-"))
     return "\n".join(lines)
 
 

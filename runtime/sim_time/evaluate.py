@@ -35,7 +35,8 @@ from runtime import child_process
 from runtime.contracts.exit_codes import ExitCode
 from runtime.sim_time.episode_options import (add_episode_options, episode_option_error, report_faults,
                                               select_instructions)
-from runtime.sim_time.eval_report import format_progress, format_table, tabulate, write_bar_chart, write_csv
+from runtime.sim_time.eval_report import (format_endings, format_progress, format_table, tabulate, write_bar_chart,
+                                          write_csv)
 
 ENSEMBLES = ("adaptive", "temporal", "chunking", "none")
 HELD_OUT_SEED = 100_000
@@ -244,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     print(table)
     print("how far the attempts got (runtime/sim_time/task_progress.py):")
     print(format_progress(rows, instructions, ensembles))
+    print("where the unfinished attempts ended (the task checker's first failing check, sim_mocks/tasks.py):")
+    print(format_endings(rows, ensembles))
     print(f"{sim_total:.0f} simulated s in {wall:.0f} s wall ({sim_total / wall:.1f}x real time)")
     report_faults(rows)
     png_path = write_bar_chart(cells, instructions, ensembles, out / "eval.png", title)  # last: the table is out

@@ -313,10 +313,12 @@ class SimTimeRun:
         with self.clock.member("control"):
             outcome = self.session.run()
         st = self.session._loop.stats
+        with self.world.lock:  # where the attempt ended, in the checker's word (sim_mocks/tasks.py WHY_NOT_DONE)
+            end_state = self.checker.status().why
         return SimTimeResult(
             outcome=outcome, instruction=self.instruction, seed=self.seed, latency_s=self.latency_s,
             measured_latency_s=self.measured_latency_s, sim_s=st.elapsed_s, wall_s=st.wall_s, ticks=st.ticks,
-            digest=command_digest(self.driver.commands), progress=self.progress.summary(),
+            digest=command_digest(self.driver.commands), progress={**self.progress.summary(), "end_state": end_state},
             summary=format_summary(outcome, self.parts.motion.events.events, self.parts.worker.status()))
 
     def close(self) -> None:

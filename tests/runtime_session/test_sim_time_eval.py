@@ -11,7 +11,7 @@ import pytest
 
 from runtime.app import LaunchError
 from runtime.contracts.exit_codes import ExitCode
-from runtime.sim_time.eval_report import ALL, format_table, tabulate, wilson_interval
+from runtime.sim_time.eval_report import ALL, format_endings, format_table, tabulate, wilson_interval
 from runtime.sim_time.evaluate import main, parse_ensembles, parse_seeds
 from runtime.sim_time.session import SimTimeOptions, SimTimeRun
 
@@ -132,8 +132,9 @@ def test_a_small_scripted_evaluation_writes_table_csv_and_chart(tmp_path):
     for r in rows:
         done = [a for a in report["attempts"] if a["ensemble"] == r["ensemble"]]
         assert int(r["successes"]) == sum(a["success"] for a in done)
-    assert "how far the attempts got" in text
+    assert "how far the attempts got" in text and "where the unfinished attempts ended" in text
     for a in report["attempts"]:  # the expert's attempts reach and lift the block on their way to success
+        assert (a["end_state"] == "done") == a["success"], a  # the checker's word at the attempt's end
         if a["success"]:
             assert a["reached"] and a["grasped"] and a["closest_cm"] <= 3.0 and a["lift_cm"] >= 2.0, a
             assert a["to_target_cm"] < 10.0
@@ -189,6 +190,18 @@ def test_task_progress_records_the_stages_of_an_attempt():
     table = format_progress(rows, ["a"], ["adaptive"])
     assert "1/2 / 1/2 / " in table and table.splitlines()[-1].startswith("all")
 
+
+
+def test_the_endings_of_unfinished_attempts_are_counted_by_the_checkers_first_failing_check():
+    rows = [{"ensemble": "adaptive", "success": True, "end_state": "done", "grasped": True},
+            {"ensemble": "adaptive", "success": False, "end_state": "not_at_target", "grasped": False},
+            {"ensemble": "adaptive", "success": False, "end_state": "not_at_target", "grasped": True},
+            {"ensemble": "adaptive", "success": False, "end_state": "still_held", "grasped": True},
+            {"ensemble": "adaptive", "success": False, "end": "policy failed: ValueError", "exit_code": 1},
+            {"ensemble": "none", "success": True, "end_state": "done", "grasped": True}]
+    lines = format_endings(rows, ["adaptive", "none"]).splitlines()
+    assert lines == ["adaptive: 3 unfinished: not at the target 2 (1 grasped); in place, still held 1 (1 grasped)",
+                     "none: 0 unfinished: -"]
 
 def test_attempts_that_ended_by_a_fault_are_said_not_counted_as_task_failures(capsys):
     from runtime.sim_time.episode_options import report_faults
