@@ -191,7 +191,6 @@ def test_task_progress_records_the_stages_of_an_attempt():
     assert "1/2 / 1/2 / " in table and table.splitlines()[-1].startswith("all")
 
 
-
 def test_the_endings_of_unfinished_attempts_are_counted_by_the_checkers_first_failing_check():
     rows = [{"ensemble": "adaptive", "success": True, "end_state": "done", "grasped": True},
             {"ensemble": "adaptive", "success": False, "end_state": "not_at_target", "grasped": False},
@@ -202,6 +201,7 @@ def test_the_endings_of_unfinished_attempts_are_counted_by_the_checkers_first_fa
     lines = format_endings(rows, ["adaptive", "none"]).splitlines()
     assert lines == ["adaptive: 3 unfinished: not at the target 2 (1 grasped); in place, still held 1 (1 grasped)",
                      "none: 0 unfinished: -"]
+
 
 def test_attempts_that_ended_by_a_fault_are_said_not_counted_as_task_failures(capsys):
     from runtime.sim_time.episode_options import report_faults
