@@ -67,14 +67,16 @@ NOT_SET_DOWN = "not_set_down"  # over the target but not resting on / in it (too
 STILL_HELD = "still_held"  # in place, the gripper still holds it
 STILL_MOVING = "still_moving"  # in place and released, not yet at rest
 DONE = "done"
-WHY_NOT_DONE = (NOT_AT_TARGET, NOT_SET_DOWN, STILL_HELD, STILL_MOVING)
 
 
 @dataclass(frozen=True)
 class TaskStatus:
-    success: bool
-    detail: str
-    why: str  # DONE, or one of WHY_NOT_DONE
+    why: str  # DONE, or one of the four codes above
+    detail: str  # the same in words, with the numbers
+
+    @property
+    def success(self) -> bool:
+        return self.why == DONE
 
 
 class SceneState(Protocol):
@@ -147,32 +149,31 @@ def check_task(task: Task, state: SceneState) -> TaskStatus:
 
     if task.kind == "block_on_plate":
         if horizontal > PLATE_RADIUS - 0.01:
-            return TaskStatus(False, f"{task.obj} is {horizontal * 100:.1f} cm from the centre of {task.target}",
-                              NOT_AT_TARGET)
+            return TaskStatus(NOT_AT_TARGET,
+                              f"{task.obj} is {horizontal * 100:.1f} cm from the centre of {task.target}")
         if abs(offset[2] - PLATE_THICKNESS) > 0.015 or _tilt_deg(obj) > MAX_TILT_DEG:
-            return TaskStatus(False, f"{task.obj} is not resting on {task.target} (height {offset[2] * 100:.1f} cm)",
-                              NOT_SET_DOWN)
+            return TaskStatus(NOT_SET_DOWN,
+                              f"{task.obj} is not resting on {task.target} (height {offset[2] * 100:.1f} cm)")
     elif task.kind == "cup_in_cup":
         if _tilt_deg(obj) > MAX_TILT_DEG or _tilt_deg(target) > MAX_TILT_DEG:
-            return TaskStatus(False, f"{task.obj} or {task.target} is tipped over", NOT_SET_DOWN)
+            return TaskStatus(NOT_SET_DOWN, f"{task.obj} or {task.target} is tipped over")
         if horizontal > 0.015:
-            return TaskStatus(False, f"{task.obj} is {horizontal * 100:.1f} cm off the axis of {task.target}",
-                              NOT_AT_TARGET)
+            return TaskStatus(NOT_AT_TARGET, f"{task.obj} is {horizontal * 100:.1f} cm off the axis of {task.target}")
         if not 0.0 < offset[2] < CUP_HEIGHT:
-            return TaskStatus(False, f"{task.obj}'s bottom is {offset[2] * 100:.1f} cm above {task.target}'s bottom",
-                              NOT_SET_DOWN)
+            return TaskStatus(NOT_SET_DOWN,
+                              f"{task.obj}'s bottom is {offset[2] * 100:.1f} cm above {task.target}'s bottom")
     elif task.kind == "block_in_basket":
         local = np.linalg.inv(target) @ np.append(obj[:3, 3] + obj[:3, 2] * BLOCK_SIZE / 2, 1.0)
         inner = BASKET_HALF - BASKET_WALL
         if max(abs(local[0]), abs(local[1])) > inner or not 0.0 < local[2] < BASKET_HEIGHT:
-            return TaskStatus(False, f"{task.obj} is not inside {task.target}", NOT_AT_TARGET)
+            return TaskStatus(NOT_AT_TARGET, f"{task.obj} is not inside {task.target}")
     else:  # pragma: no cover - parse_instruction only makes the kinds above
         raise UnknownTaskError(f"no checker for task kind {task.kind!r}")
     if held:
-        return TaskStatus(False, f"{task.obj} is in place but still held by the gripper", STILL_HELD)
+        return TaskStatus(STILL_HELD, f"{task.obj} is in place but still held by the gripper")
     if moving:
-        return TaskStatus(False, f"{task.obj} is in place but still moving", STILL_MOVING)
-    return TaskStatus(True, f"{task.obj} is {'on' if task.kind == 'block_on_plate' else 'in'} {task.target}", DONE)
+        return TaskStatus(STILL_MOVING, f"{task.obj} is in place but still moving")
+    return TaskStatus(DONE, f"{task.obj} is {'on' if task.kind == 'block_on_plate' else 'in'} {task.target}")
 
 
 class TaskChecker:

@@ -112,7 +112,7 @@ ENDINGS = {NOT_AT_TARGET: "not at the target", NOT_SET_DOWN: "over it, not set d
 
 def format_endings(rows: Sequence[dict], ensembles: Sequence[str]) -> str:
     """Per ensemble: where the attempts that did not finish ended, by the task checker's first failing check
-    (sim_mocks/tasks.py WHY_NOT_DONE, in the order a pick-and-place passes them), split by whether the object was
+    (sim_mocks/tasks.py TaskStatus.why, in the order a pick-and-place passes them), split by whether the object was
     grasped: an ungrasped object "not at the target" was never carried, a grasped one was carried and lost or put
     down elsewhere. Rows without an `end_state` (an attempt that ended by a fault) are left out."""
     lines = []

@@ -313,7 +313,7 @@ class SimTimeRun:
         with self.clock.member("control"):
             outcome = self.session.run()
         st = self.session._loop.stats
-        with self.world.lock:  # where the attempt ended, in the checker's word (sim_mocks/tasks.py WHY_NOT_DONE)
+        with self.world.lock:  # where the attempt ended, in the checker's word (sim_mocks/tasks.py TaskStatus.why)
             end_state = self.checker.status().why
         return SimTimeResult(
             outcome=outcome, instruction=self.instruction, seed=self.seed, latency_s=self.latency_s,
