@@ -32,6 +32,7 @@ TrainingRun's `_trainable` hook is where it freezes, adds LoRA and wraps the mod
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
@@ -51,6 +52,7 @@ from policy.frame_cache import FrameCache, default_cache_file, pixels_to_input
 from policy.normalization import chunk_at, load_statistics, normalize, select_statistics
 from policy.random_shift import random_shift
 from policy.small_backbone import SmallPolicy, hash_words, save_small_policy
+from policy.train_schedule import LR_SCHEDULES, WeightAverage, learning_rate_at
 from policy.statistics import dataset_statistics, ensemble_window, motion_std, write_statistics
 
 log = logging.getLogger(__name__)
@@ -71,6 +73,11 @@ class TrainConfig:
     steps: int = 1000
     batch_size: int = 32
     lr: float = 2e-5
+    # policy/train_schedule.py: "constant" (the paper's) or "cosine" to 0 after `warmup_steps` of linear warm-up;
+    # ema_decay > 0 saves the exponential moving average of the weights instead of the last step's (0: off)
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
+    ema_decay: float = 0.0
     weight_decay: float = 0.0
     repeated_diffusion_steps: int = 4
     max_grad_norm: float = 1.0
@@ -124,6 +131,17 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not (self.lr > 0 and np.isfinite(self.lr)):
             raise ValueError(f"lr must be a positive number, got {self.lr}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}")
+        if not 0 <= self.warmup_steps < self.steps:
+            raise ValueError(f"warmup_steps must be in 0 .. steps - 1 ({self.steps - 1}), got {self.warmup_steps}")
+        if self.warmup_steps and self.lr_schedule == "constant":
+            raise ValueError("warmup_steps needs lr_schedule cosine (the constant schedule has no warm-up)")
+        if not (self.ema_decay == 0.0 or 0.0 < self.ema_decay < 1.0):
+            raise ValueError(f"ema_decay must be 0 (off) or in (0, 1), got {self.ema_decay}")
+        if self.ema_decay and self.uses_engine():
+            raise ValueError("ema_decay is for the single-process loop; the distributed engine does not average "
+                             "weights")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if self.threads is not None and self.threads < 1:
@@ -337,7 +355,8 @@ class TrainingRun:
 
     def save_intermediate(self, step: int) -> None:
         """The --save-every files of this step (write_intermediate)."""
-        write_intermediate(self, self.vla, self.model, step)
+        with self.averaged_weights():
+            write_intermediate(self, self.vla, self.model, step)
 
     def _trainable(self, params: list[nn.Parameter]) -> list[nn.Parameter]:
         """The parameters the optimizer steps (a hook: policy.distributed's engine freezes, adds LoRA and wraps the
@@ -400,6 +419,9 @@ class TrainingRun:
             params = params + list(self.aux_head.parameters())
         self.params = params = self._trainable(params)
         self.optimizer = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+        aux_params = set() if self.aux_head is None else {id(p) for p in self.aux_head.parameters()}
+        self.ema = (WeightAverage([p for p in params if id(p) not in aux_params], config.ema_decay)
+                    if config.ema_decay > 0 else None)
         self.stats_path = (write_statistics(out, self.key, self.stats[self.key]) if self.writes_outputs
                            else out / "dataset_statistics.json")
         self.losses: list[float] = []
@@ -425,12 +447,26 @@ class TrainingRun:
         total.float().backward()
         if config.max_grad_norm > 0:
             torch.nn.utils.clip_grad_norm_(self.params, config.max_grad_norm)
+        self.set_learning_rate(len(self.losses) + 1)
         self.optimizer.step()
+        if self.ema is not None:
+            self.ema.update()
         value = float(loss.detach())
         if not np.isfinite(value):
             raise FloatingPointError(f"loss became {value} at step {len(self.losses) + 1}; lower the learning rate")
         self.losses.append(value)
         return value
+
+    def set_learning_rate(self, step: int) -> None:
+        """The schedule's rate for optimizer step `step` (1-based), on every parameter group."""
+        c = self.config
+        lr = learning_rate_at(min(step, c.steps), c.steps, c.lr, c.lr_schedule, c.warmup_steps)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
+    def averaged_weights(self) -> contextlib.AbstractContextManager:
+        """Inside: the model holds what gets saved (the weight average with ema_decay, else the last step's)."""
+        return self.ema.swapped_in() if self.ema is not None else contextlib.nullcontext()
 
     def close(self) -> None:
         if self.cache is not None:
@@ -443,17 +479,20 @@ class TrainingRun:
         config, model, vla, out, key, stats = self.config, self.model, self.vla, self.out, self.key, self.stats
         losses = self.losses
         model.eval()
-        checkpoint = _save_action_model(model, out / "checkpoints" / "action_model.pt")
         extra: dict[str, Any] = {"precision": self.precision, "precision_note": self.precision_note,
                                  "threads": torch.get_num_threads()}
         if self.cache is not None:
             extra["frame_cache"] = {"frames": len(self.cache), "image_size": self.cache.image_size,
                                     "mib": round(self.cache.nbytes / 2**20, 1),
                                     "memory_mapped": self.cache.file is not None}
-        if vla is not None:
-            vla.eval()
-            vla.statistics = {**getattr(vla, "statistics", {}), key: stats[key]}
-            extra["model"] = str(_save_full_model(vla, out / "model", config.weights_dtype))
+        if self.ema is not None:
+            extra["weights"] = f"exponential moving average, decay {config.ema_decay}"
+        with self.averaged_weights():
+            checkpoint = _save_action_model(model, out / "checkpoints" / "action_model.pt")
+            if vla is not None:
+                vla.eval()
+                vla.statistics = {**getattr(vla, "statistics", {}), key: stats[key]}
+                extra["model"] = str(_save_full_model(vla, out / "model", config.weights_dtype))
         k = ensemble_window(motion_std(stats[key])) if motion_std(stats[key]) > 0 else 1
         seconds = time.perf_counter() - self.t_start
         samples = (len(losses) - self.resumed_steps) * self.global_batch

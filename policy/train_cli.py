@@ -88,7 +88,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--unnorm-key", default=None, help="dataset in --statistics to normalize with")
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--lr", type=float, default=2e-5, help="constant AdamW learning rate (paper: 2e-5)")
+    p.add_argument("--lr", type=float, default=2e-5, help="AdamW learning rate (paper: 2e-5, constant)")
+    p.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"],
+                   help="cosine: linear warm-up over --warmup-steps, then a cosine decay to 0 at the last step "
+                        "(policy/train_schedule.py)")
+    p.add_argument("--warmup-steps", type=int, default=0, help="with --lr-schedule cosine: linear warm-up steps")
+    p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
+                   help="save the exponential moving average of the weights with this decay (e.g. 0.999; 0: off)")
     p.add_argument("--weight-decay", type=float, default=0.0)
     p.add_argument("--repeats", type=int, default=4, help="repeated diffusion steps per example")
     p.add_argument("--max-grad-norm", type=float, default=1.0)
@@ -145,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
         episodes=args.episodes, output=args.output, dataset_name=args.dataset_name, model_type=args.model_type,
         hidden_size=args.hidden, depth=args.depth, num_heads=args.heads, init_checkpoint=args.init,
         statistics=args.statistics, unnorm_key=args.unnorm_key, steps=args.steps, batch_size=args.batch_size,
-        lr=args.lr, weight_decay=args.weight_decay, repeated_diffusion_steps=args.repeats,
+        lr=args.lr, lr_schedule=args.lr_schedule, warmup_steps=args.warmup_steps, ema_decay=args.ema,
+        weight_decay=args.weight_decay, repeated_diffusion_steps=args.repeats,
         max_grad_norm=args.max_grad_norm, save_every=args.save_every, log_every=args.log_every, seed=args.seed,
         device=args.device,
         full_finetune=args.full_finetune or (args.small_model is not None and not args.freeze_backbone),

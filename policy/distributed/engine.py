@@ -217,6 +217,7 @@ class DistributedRun(TrainingRun):
             local += [float(loss.detach()) / len(micro), float(aux.detach()) / len(micro)]
         if config.max_grad_norm > 0:
             torch.nn.utils.clip_grad_norm_(self.params, config.max_grad_norm)
+        self.set_learning_rate(step)
         self.optimizer.step()
         self.sampler.advance()
         value, aux_value = launch.all_mean(local.tolist(), env)

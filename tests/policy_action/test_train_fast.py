@@ -136,6 +136,9 @@ def test_cli_trains_a_new_small_model_and_refuses_bad_sizes(tmp_path, capsys):
     assert rc == 2 and "--image-size 30" in capsys.readouterr().err
     rc = train_main(["--episodes", str(tmp_path / "ep"), "--output", str(tmp_path / "r3"), "--image-size", "32"])
     assert rc == 2 and "need --small-model" in capsys.readouterr().err
+    rc = train_main(["--episodes", str(tmp_path / "ep"), "--output", str(tmp_path / "r5"), "--small-model", "new",
+                     "--image-size", "32", "--warmup-steps", "3"])
+    assert rc == 2 and "warmup_steps needs lr_schedule cosine" in capsys.readouterr().err
 
 
 def test_bench_train_prints_both_precisions_and_the_ratio(capsys):
@@ -207,3 +210,31 @@ def test_the_auxiliary_chunk_regression_trains_the_backbone_and_stays_out_of_the
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="aux_chunk_weight"):
             _config(tmp_path, "bad", aux_chunk_weight=bad).validate()
+
+
+def test_a_cosine_run_ends_at_rate_zero_and_with_ema_saves_the_weight_average_not_the_last_step(tmp_path):
+    _episodes(tmp_path / "ep")
+    from policy.train import TrainingRun
+    policy = build_small_policy(seed=0, statistics={}, config=TINY)
+    run = TrainingRun(_config(tmp_path, "ema", precision="fp32", steps=5, lr_schedule="cosine", warmup_steps=1,
+                              ema_decay=0.9), vla=policy)
+    rates = []
+    for _ in range(5):
+        run.step()
+        rates.append(run.optimizer.param_groups[0]["lr"])
+    assert rates[0] == pytest.approx(1e-3) and rates[-1] == pytest.approx(0.0, abs=1e-12)
+    assert all(a >= b for a, b in zip(rates, rates[1:]))
+    last_step = {k: v.clone() for k, v in policy.state_dict().items()}
+    shadow = [s.clone() for s in run.ema.shadow]
+    run.save_intermediate(2)
+    assert all(torch.equal(v, last_step[k]) for k, v in policy.state_dict().items())  # training goes on unchanged
+    result = run.finish()
+    saved = load_small_policy(result.extra["model"])
+    trained = [p for p in policy.parameters() if p.requires_grad]
+    names = {id(p): n for n, p in policy.named_parameters()}
+    saved_state = saved.state_dict()
+    assert all(torch.equal(saved_state[names[id(p)]], s) for p, s in zip(trained, shadow))
+    assert any(not torch.equal(saved_state[k], v) for k, v in last_step.items())
+    assert result.extra["weights"] == "exponential moving average, decay 0.9"
+    intermediate = load_small_policy(tmp_path / "ema" / "intermediate" / "step-000002" / "small_policy.pt")
+    assert all(torch.equal(v, saved_state[k]) for k, v in intermediate.state_dict().items())  # the average too
