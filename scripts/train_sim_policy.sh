@@ -16,13 +16,18 @@
 # 4. stage 4: more expert demonstrations of both arms (franka_sim 80 attempts, seeds 160..239, through the crop;
 #    realman_sim 80 attempts, seeds 400..479), STEPS4 steps from stage 3's model on stage 3's and these episodes
 #    together (lr 1.5e-4), stage 2's statistics;
-# 5. the model copied to WORK_DIR/cogact_small_sim.pt (copy it over policy/weights/ to ship it).
+# 5. stage 5: 300 more expert attempts per arm (franka_sim seeds 600..899 through the crop, realman_sim seeds
+#    900..1199), STEPS5 steps from stage 4's model on stages 3, 4 and 5's episodes (955 episodes), lr 1.5e-4;
+# 6. stage 6: the same episodes, STEPS6 steps from stage 5's model with the learning rate on a cosine decay to 0
+#    (200 warm-up steps) and the saved model the exponential moving average of the weights (decay 0.999);
+# 7. the model copied to WORK_DIR/cogact_small_sim.pt (copy it over policy/weights/ to ship it).
 #
 # Held out of training entirely (the language-generalisation test of cogact-eval):
 #   "put the green block on the yellow plate", "put the yellow block on the blue plate".
 # Measured on the 2-core development VMs: demonstrations ~20 min, training 45 + 39 min (Intel, bf16 on AMX); stage 3
 # demonstrations 9 + 5 min, training 33 min (AMD EPYC, fp32: no bf16 units); stage 4 demonstrations ~5 + 4 min,
-# training 42 min (AMD EPYC, fp32) (see the closing notes of issue 11).
+# training 42 min (AMD EPYC, fp32); stage 5 demonstrations 6 + 6 min, training 14 min, stage 6 training 45 min
+# (AMD EPYC, bf16 on AVX512-BF16) (see the closing notes of issue 11).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-runs/sim_policy}
@@ -32,14 +37,21 @@ declare -A EPISODES=([franka_sim]=240 [realman_sim]=180)
 STEPS=${STEPS:-5000}  # per stage (1 and 2)
 STEPS3=${STEPS3:-2000}
 STEPS4=${STEPS4:-2000}
+STEPS5=${STEPS5:-3000}
+STEPS6=${STEPS6:-6000}
 
-for robot in franka_sim realman_sim; do
-  if [ ! -f "$WORK/demos/$robot/demos.json" ]; then
-    rm -rf "$WORK/demos/$robot"
-    "$BIN/cogact-demos" --robot "$robot" --out "$WORK/demos/$robot" --episodes "${EPISODES[$robot]}" --seed 0 \
-      --instructions "$TRAIN" --image-size 128 --workers 2 --whole-frame
+# demos ROBOT FOLDER EPISODES SEED [FLAG...]: cogact-demos into WORK/FOLDER/ROBOT, unless a finished run is there
+demos() {
+  local robot=$1 out="$WORK/$2/$1" episodes=$3 seed=$4
+  shift 4
+  if [ ! -f "$out/demos.json" ]; then
+    rm -rf "$out"
+    "$BIN/cogact-demos" --robot "$robot" --out "$out" --episodes "$episodes" --seed "$seed" \
+      --instructions "$TRAIN" --image-size 128 --workers 2 "$@"
   fi
-done
+}
+
+for robot in franka_sim realman_sim; do demos "$robot" demos "${EPISODES[$robot]}" 0 --whole-frame; done
 
 # stage 1: a new model (instruction FiLM + spatial-softmax keypoints, policy/small_backbone.py) with the auxiliary
 # chunk regression (policy/train.py), STEPS steps; stage 2: STEPS more from its saved model (a fresh AdamW, seed 1)
@@ -52,13 +64,7 @@ COMMON=(--episodes "$WORK/demos/franka_sim" "$WORK/demos/realman_sim" --dataset-
 
 # stage 3: franka_sim through its workspace crop (runtime/robots/franka_sim.yaml, cameras[0].crop), with realman_sim
 declare -A EPISODES3=([franka_sim]=160 [realman_sim]=120)
-for robot in franka_sim realman_sim; do
-  if [ ! -f "$WORK/demos_stage3/$robot/demos.json" ]; then
-    rm -rf "$WORK/demos_stage3/$robot"
-    "$BIN/cogact-demos" --robot "$robot" --out "$WORK/demos_stage3/$robot" --episodes "${EPISODES3[$robot]}" --seed 0 \
-      --instructions "$TRAIN" --image-size 128 --workers 2
-  fi
-done
+for robot in franka_sim realman_sim; do demos "$robot" demos_stage3 "${EPISODES3[$robot]}" 0; done
 "$BIN/cogact-train" --episodes "$WORK/demos_stage3/franka_sim" "$WORK/demos_stage3/realman_sim" \
   --dataset-name cogact_sim --statistics "$WORK/train/dataset_statistics.json" --unnorm-key cogact_sim --batch-size 32 \
   --lr 2e-4 --repeats 4 --augment-shift 6 --precision auto --weights-dtype bfloat16 --aux-chunk-weight 1.0 \
@@ -67,13 +73,7 @@ done
 
 # stage 4: more expert demonstrations of both arms, on seeds stage 3 did not use, trained on with stage 3's
 declare -A SEED4=([franka_sim]=160 [realman_sim]=400)
-for robot in franka_sim realman_sim; do
-  if [ ! -f "$WORK/demos_stage4/$robot/demos.json" ]; then
-    rm -rf "$WORK/demos_stage4/$robot"
-    "$BIN/cogact-demos" --robot "$robot" --out "$WORK/demos_stage4/$robot" --episodes 80 --seed "${SEED4[$robot]}" \
-      --instructions "$TRAIN" --image-size 128 --workers 2
-  fi
-done
+for robot in franka_sim realman_sim; do demos "$robot" demos_stage4 80 "${SEED4[$robot]}"; done
 "$BIN/cogact-train" --episodes "$WORK/demos_stage3/franka_sim" "$WORK/demos_stage3/realman_sim" \
   "$WORK/demos_stage4/franka_sim" "$WORK/demos_stage4/realman_sim" \
   --dataset-name cogact_sim --statistics "$WORK/train/dataset_statistics.json" --unnorm-key cogact_sim --batch-size 32 \
@@ -81,5 +81,20 @@ done
   --save-every 500 --max-cache-mb 3072 --steps "$STEPS4" --output "$WORK/train_stage4" \
   --small-model "$WORK/train_stage3/model/small_policy.pt" --seed 7
 
-cp "$WORK/train_stage4/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
-echo "model: $WORK/cogact_small_sim.pt ($(du -h "$WORK/cogact_small_sim.pt" | cut -f1)); loss curves: $WORK/train/loss_curve.png (stages 1-2), $WORK/train_stage3/loss_curve.png, $WORK/train_stage4/loss_curve.png"
+# stage 5: 300 more expert attempts per arm on seeds no earlier stage used, trained on with stages 3 and 4's
+declare -A SEED5=([franka_sim]=600 [realman_sim]=900)
+for robot in franka_sim realman_sim; do demos "$robot" demos_stage5 300 "${SEED5[$robot]}"; done
+EPISODES56=(--episodes "$WORK/demos_stage3/franka_sim" "$WORK/demos_stage3/realman_sim" "$WORK/demos_stage4/franka_sim"
+            "$WORK/demos_stage4/realman_sim" "$WORK/demos_stage5/franka_sim" "$WORK/demos_stage5/realman_sim"
+            --dataset-name cogact_sim --statistics "$WORK/train/dataset_statistics.json" --unnorm-key cogact_sim
+            --batch-size 32 --lr 1.5e-4 --repeats 4 --augment-shift 6 --precision auto --weights-dtype bfloat16
+            --aux-chunk-weight 1.0 --max-cache-mb 7168)
+"$BIN/cogact-train" "${EPISODES56[@]}" --save-every 500 --steps "$STEPS5" --output "$WORK/train_stage5" \
+  --small-model "$WORK/train_stage4/model/small_policy.pt" --seed 11
+
+# stage 6: the same episodes, the learning rate decayed to 0 on a cosine, the weights' moving average saved
+"$BIN/cogact-train" "${EPISODES56[@]}" --lr-schedule cosine --warmup-steps 200 --ema 0.999 --save-every 1500 \
+  --steps "$STEPS6" --output "$WORK/train_stage6" --small-model "$WORK/train_stage5/model/small_policy.pt" --seed 13
+
+cp "$WORK/train_stage6/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
+echo "model: $WORK/cogact_small_sim.pt ($(du -h "$WORK/cogact_small_sim.pt" | cut -f1)); loss curves: $WORK/train/loss_curve.png (stages 1-2), $WORK/train_stage{3,4,5,6}/loss_curve.png"
