@@ -52,8 +52,8 @@ from policy.frame_cache import FrameCache, default_cache_file, pixels_to_input
 from policy.normalization import chunk_at, load_statistics, normalize, select_statistics
 from policy.random_shift import random_shift
 from policy.small_backbone import SmallPolicy, hash_words, save_small_policy
-from policy.train_schedule import LR_SCHEDULES, WeightAverage, learning_rate_at
 from policy.statistics import dataset_statistics, ensemble_window, motion_std, write_statistics
+from policy.train_schedule import LR_SCHEDULES, WeightAverage, learning_rate_at
 
 log = logging.getLogger(__name__)
 

@@ -20,14 +20,18 @@
 #    900..1199), STEPS5 steps from stage 4's model on stages 3, 4 and 5's episodes (955 episodes), lr 1.5e-4;
 # 6. stage 6: the same episodes, STEPS6 steps from stage 5's model with the learning rate on a cosine decay to 0
 #    (200 warm-up steps) and the saved model the exponential moving average of the weights (decay 0.999);
-# 7. the model copied to WORK_DIR/cogact_small_sim.pt (copy it over policy/weights/ to ship it).
+# 7. stage 7: 150 more expert attempts per arm on the weakest instructions only (red block on blue plate and the two
+#    cup stackings; franka_sim seeds 1300..1449 through the crop, realman_sim seeds 1600..1749), STEPS7 steps from
+#    stage 6's model on every episode of stages 3-7, lr 1e-4 on the cosine with the weights averaged again;
+# 8. the model copied to WORK_DIR/cogact_small_sim.pt (copy it over policy/weights/ to ship it).
 #
 # Held out of training entirely (the language-generalisation test of cogact-eval):
 #   "put the green block on the yellow plate", "put the yellow block on the blue plate".
 # Measured on the 2-core development VMs: demonstrations ~20 min, training 45 + 39 min (Intel, bf16 on AMX); stage 3
 # demonstrations 9 + 5 min, training 33 min (AMD EPYC, fp32: no bf16 units); stage 4 demonstrations ~5 + 4 min,
-# training 42 min (AMD EPYC, fp32); stage 5 demonstrations 6 + 6 min, training 14 min, stage 6 training 45 min
-# (AMD EPYC, bf16 on AVX512-BF16) (see the closing notes of issue 11).
+# training 42 min (AMD EPYC, fp32); stage 5 demonstrations 6 + 6 min, training 14 min, stage 6 training 45 min,
+# stage 7 demonstrations 7 + 5 min, training 43 min (AMD EPYC, bf16 on AVX512-BF16) (see the closing notes of
+# issue 11).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-runs/sim_policy}
@@ -39,6 +43,7 @@ STEPS3=${STEPS3:-2000}
 STEPS4=${STEPS4:-2000}
 STEPS5=${STEPS5:-3000}
 STEPS6=${STEPS6:-6000}
+STEPS7=${STEPS7:-6000}
 
 # demos ROBOT FOLDER EPISODES SEED [FLAG...]: cogact-demos into WORK/FOLDER/ROBOT, unless a finished run is there
 demos() {
@@ -96,5 +101,17 @@ EPISODES56=(--episodes "$WORK/demos_stage3/franka_sim" "$WORK/demos_stage3/realm
 "$BIN/cogact-train" "${EPISODES56[@]}" --lr-schedule cosine --warmup-steps 200 --ema 0.999 --save-every 1500 \
   --steps "$STEPS6" --output "$WORK/train_stage6" --small-model "$WORK/train_stage5/model/small_policy.pt" --seed 13
 
-cp "$WORK/train_stage6/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
-echo "model: $WORK/cogact_small_sim.pt ($(du -h "$WORK/cogact_small_sim.pt" | cut -f1)); loss curves: $WORK/train/loss_curve.png (stages 1-2), $WORK/train_stage{3,4,5,6}/loss_curve.png"
+# stage 7: the weakest instructions of stage 6's evaluation (red block on blue plate, the cups) demonstrated again,
+# and stage 6 trained on from, on a second cosine at a lower peak rate
+WEAKEST="put the red block on the blue plate; stack the red cup into the green cup; stack the green cup into the red cup"
+declare -A SEED7=([franka_sim]=1300 [realman_sim]=1600)
+# (a later --instructions overrides the one demos() passes)
+for robot in franka_sim realman_sim; do demos "$robot" demos_stage7 150 "${SEED7[$robot]}" --instructions "$WEAKEST"; done
+# stages 3-6's --episodes list with stage 7's two folders added (a later --lr / --max-cache-mb overrides EPISODES56's)
+EPISODES7=("${EPISODES56[@]:0:7}" "$WORK/demos_stage7/franka_sim" "$WORK/demos_stage7/realman_sim" "${EPISODES56[@]:7}")
+"$BIN/cogact-train" "${EPISODES7[@]}" --lr 1e-4 --lr-schedule cosine --warmup-steps 200 --ema 0.999 --save-every 1500 \
+  --max-cache-mb 8192 \
+  --steps "$STEPS7" --output "$WORK/train_stage7" --small-model "$WORK/train_stage6/model/small_policy.pt" --seed 17
+
+cp "$WORK/train_stage7/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
+echo "model: $WORK/cogact_small_sim.pt ($(du -h "$WORK/cogact_small_sim.pt" | cut -f1)); loss curves: $WORK/train/loss_curve.png (stages 1-2), $WORK/train_stage{3,4,5,6,7}/loss_curve.png"
