@@ -89,17 +89,17 @@ for robot in franka_sim realman_sim; do demos "$robot" demos_stage4 80 "${SEED4[
 # stage 5: 300 more expert attempts per arm on seeds no earlier stage used, trained on with stages 3 and 4's
 declare -A SEED5=([franka_sim]=600 [realman_sim]=900)
 for robot in franka_sim realman_sim; do demos "$robot" demos_stage5 300 "${SEED5[$robot]}"; done
-EPISODES56=(--episodes "$WORK/demos_stage3/franka_sim" "$WORK/demos_stage3/realman_sim" "$WORK/demos_stage4/franka_sim"
-            "$WORK/demos_stage4/realman_sim" "$WORK/demos_stage5/franka_sim" "$WORK/demos_stage5/realman_sim"
-            --dataset-name cogact_sim --statistics "$WORK/train/dataset_statistics.json" --unnorm-key cogact_sim
-            --batch-size 32 --lr 1.5e-4 --repeats 4 --augment-shift 6 --precision auto --weights-dtype bfloat16
-            --aux-chunk-weight 1.0 --max-cache-mb 7168)
-"$BIN/cogact-train" "${EPISODES56[@]}" --save-every 500 --steps "$STEPS5" --output "$WORK/train_stage5" \
-  --small-model "$WORK/train_stage4/model/small_policy.pt" --seed 11
+DEMOS356=("$WORK/demos_stage3/franka_sim" "$WORK/demos_stage3/realman_sim" "$WORK/demos_stage4/franka_sim"
+          "$WORK/demos_stage4/realman_sim" "$WORK/demos_stage5/franka_sim" "$WORK/demos_stage5/realman_sim")
+TRAIN567=(--dataset-name cogact_sim --statistics "$WORK/train/dataset_statistics.json" --unnorm-key cogact_sim
+          --batch-size 32 --repeats 4 --augment-shift 6 --precision auto --weights-dtype bfloat16 --aux-chunk-weight 1.0)
+"$BIN/cogact-train" --episodes "${DEMOS356[@]}" "${TRAIN567[@]}" --lr 1.5e-4 --max-cache-mb 7168 --save-every 500 \
+  --steps "$STEPS5" --output "$WORK/train_stage5" --small-model "$WORK/train_stage4/model/small_policy.pt" --seed 11
 
 # stage 6: the same episodes, the learning rate decayed to 0 on a cosine, the weights' moving average saved
-"$BIN/cogact-train" "${EPISODES56[@]}" --lr-schedule cosine --warmup-steps 200 --ema 0.999 --save-every 1500 \
-  --steps "$STEPS6" --output "$WORK/train_stage6" --small-model "$WORK/train_stage5/model/small_policy.pt" --seed 13
+"$BIN/cogact-train" --episodes "${DEMOS356[@]}" "${TRAIN567[@]}" --lr 1.5e-4 --max-cache-mb 7168 --lr-schedule cosine \
+  --warmup-steps 200 --ema 0.999 --save-every 1500 --steps "$STEPS6" --output "$WORK/train_stage6" \
+  --small-model "$WORK/train_stage5/model/small_policy.pt" --seed 13
 
 # stage 7: the weakest instructions of stage 6's evaluation (red block on blue plate, the cups) demonstrated again,
 # and stage 6 trained on from, on a second cosine at a lower peak rate
@@ -107,10 +107,8 @@ WEAKEST="put the red block on the blue plate; stack the red cup into the green c
 declare -A SEED7=([franka_sim]=1300 [realman_sim]=1600)
 # (a later --instructions overrides the one demos() passes)
 for robot in franka_sim realman_sim; do demos "$robot" demos_stage7 150 "${SEED7[$robot]}" --instructions "$WEAKEST"; done
-# stages 3-6's --episodes list with stage 7's two folders added (a later --lr / --max-cache-mb overrides EPISODES56's)
-EPISODES7=("${EPISODES56[@]:0:7}" "$WORK/demos_stage7/franka_sim" "$WORK/demos_stage7/realman_sim" "${EPISODES56[@]:7}")
-"$BIN/cogact-train" "${EPISODES7[@]}" --lr 1e-4 --lr-schedule cosine --warmup-steps 200 --ema 0.999 --save-every 1500 \
-  --max-cache-mb 8192 \
+"$BIN/cogact-train" --episodes "${DEMOS356[@]}" "$WORK/demos_stage7/franka_sim" "$WORK/demos_stage7/realman_sim" \
+  "${TRAIN567[@]}" --lr 1e-4 --max-cache-mb 8192 --lr-schedule cosine --warmup-steps 200 --ema 0.999 --save-every 1500 \
   --steps "$STEPS7" --output "$WORK/train_stage7" --small-model "$WORK/train_stage6/model/small_policy.pt" --seed 17
 
 cp "$WORK/train_stage7/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
