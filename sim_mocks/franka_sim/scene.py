@@ -5,7 +5,8 @@ in `start()`; before that, `sim.scene` is an editable xml.etree tree. We put the
 (0, 0, table height), unrotated, so the table top is the plane z = 0 of the robot base frame (the frame franky's
 O_T_EE and our runtime/kinematics.py share), then add the composable scene pieces of sim_mocks/scenes (table, seeded
 objects, the Kinect-like camera to the arm's right, lights) for that base pose. franky-sim's own three lights are
-removed so the scene is lit as in our other scenes.
+removed so the scene is lit as in our other scenes, and the arm and floor are drawn as in the in-process scene
+(sim_mocks/franka_sim/inprocess_look.py): the policy sees the same pixels in real time as in its demonstrations.
 
 TCP: franky-sim's MJCF has no TCP site. The Franka Hand body sits on the flange rotated -45 deg about z; the TCP is
 0.1034 m along the hand's z (Franka's hand_tcp, the same offset libfranka's F_T_EE reports), so
@@ -41,12 +42,16 @@ from franky_sim.mujoco_simulator import FrankaMujocoRobot, MujocoSimulator
 
 from calibration.board import BoardSpec
 from runtime.robots.models import arm_spec
-from sim_mocks.charuco_in_scene import add_charuco_board, camera_pose, mount_facing_camera
+from sim_mocks.charuco_in_scene import (
+    add_charuco_board,
+    camera_pose,
+    mount_facing_camera,
+)
+from sim_mocks.franka_sim.inprocess_look import wear_inprocess_look
 from sim_mocks.scenes.assets import compile_mjcf
 from sim_mocks.scenes.camera import camera_spec
 from sim_mocks.scenes.compose import add_scene_pieces
 from sim_mocks.scenes.frames import pose
-from sim_mocks.scenes.lights import set_headlight
 from sim_mocks.scenes.registry import SceneSpec, scene_spec
 
 ROBOT_PREFIX = "robot0_"  # franky-sim names the bodies of its first robot robot0_<name>
@@ -112,11 +117,10 @@ def build_franka_scene(scene: str = "franka_table", seed: int = 0, initial_q=Non
         if light.get("name") in FRANKY_SIM_LIGHTS:
             sim.worldbody.remove(light)
     names = add_scene_pieces(sim.scene, scene, seed, base_pose=t_world_base, floor=False)
-    # the scene's lighting at a software-render-friendly quality: franky-sim asks for 4096 shadow maps and 8x MSAA
-    # (~0.8 s per 640x576 frame with its meshes on EGL/CPU), 1024 shadows cost ~0.3 s, no shadow map with 2x MSAA
-    # ~70 ms, without MSAA ~30 ms on a loaded 2-core machine (the policy sees the frame downscaled to 224 x 224,
-    # which anti-aliases it anyway)
-    set_headlight(sim.scene, shadowsize=0, offsamples=0)
+    # drawn as the in-process scene the policy's demonstrations were rendered in (our FR3's geoms instead of
+    # franky-sim's meshes, our floor's colour, the same shadow map): ~55 ms per 640x576 frame on EGL/CPU, where
+    # franky-sim's own meshes and quality (4096 shadow maps, 8x MSAA) cost ~0.8 s
+    wear_inprocess_look(sim.scene, ROBOT_PREFIX, spec.arm_model)
     fs = FrankaScene(sim=sim, robot=robot, spec=spec, t_world_base=t_world_base, object_names=names)
     if charuco_board is not None:
         mount_charuco_board(fs, charuco_board)
