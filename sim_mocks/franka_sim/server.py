@@ -238,7 +238,7 @@ class FrankaSimServer:
         period = 0.001 / self.realtime if self.realtime > 0 else 0.0
         next_t = time.monotonic()
         while self._server.running and not self._stop.is_set():
-            self._server.run_once(False)
+            self.tick()
             if period <= 0.0:
                 continue
             next_t += period
@@ -247,6 +247,20 @@ class FrankaSimServer:
                 time.sleep(next_t - now)
             elif now - next_t > self.MAX_LAG_S:
                 next_t = now
+
+    def tick(self) -> None:
+        """One 1 ms tick: franky-sim's `SimulationServer.run_once` (commands in, one physics step, state out) without
+        its closing `time.sleep(1 ms - cost)`. Unpaced, that is `time.sleep(0)`, a yield: on a machine whose cores are
+        all busy (the policy, the camera's renderer, the control loop) each yield hands the core to another thread for
+        up to a scheduler slice: beside the learned policy on a 2-core machine franky-sim ran at 0.34-0.40x real time
+        with it and 0.73-0.81x without it (the summary's `simulator at ...x real time`, runtime/sim_pace.py).
+        run_forever paces the ticks itself."""
+        server = self._server
+        for rs in server.robot_servers:
+            rs.process_commands()
+        server.sim.step()
+        for rs in server.robot_servers:
+            rs.send_state()
 
     def stop(self) -> None:
         self._stop.set()
