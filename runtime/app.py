@@ -38,6 +38,7 @@ from runtime.preflight import preflight
 from runtime.record_format import LogWriteError
 from runtime.session import ControlSession, format_summary
 from runtime.sim_launcher import SimLaunchError
+from runtime.sim_pace import SimPace
 from runtime.stack import GripperChannel, build_session_parts
 from runtime.status_line import StatusPrinter
 from runtime.vendor_limits import arm_limits
@@ -169,16 +170,20 @@ def _apply_precision(model, precision: str) -> None:
 
 
 def sim_task_checker(zenoh_session, sim) -> Callable[[], tuple[bool, str]]:
-    """Success of the sim task, as judged by the simulator from its own state (published with the sim state)."""
+    """Success of the sim task, as judged by the simulator from its own state (published with the sim state), and how
+    fast the simulator's clock runs against this machine's (runtime/sim_pace.py)."""
     sub = SimStateSubscriber(zenoh_session, sim.state_key)
+    pace = SimPace()
 
     def check() -> tuple[bool, str]:
         s = sub.latest()
         if s is None:
             return False, "waiting for sim state"
+        pace.add(s)
         success = s.extra.get("success", {})
         done = bool(success) and all(success.values())
-        return done, "done" if done else "in progress"
+        detail = "done" if done else "in progress"
+        return done, detail if pace.ratio() is None else f"{detail}; simulator at {pace.ratio():.2f}x real time"
 
     return check
 

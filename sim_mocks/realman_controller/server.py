@@ -307,7 +307,7 @@ class ScenePublishers:
             with w.lock:
                 t = time.monotonic()
                 objects, tcp, grip, q = w.object_poses(), w.tcp_pose(), w.gripper_opening(), w.joint_positions()
-                extra = {"scene": w.scene_name, "seed": w.seed}
+                extra = {"scene": w.scene_name, "seed": w.seed, "sim_time": float(w.time)}
                 if self.checker is not None:
                     st = self.checker.status()
                     extra["success"] = {self.checker.task.instruction: st.success}

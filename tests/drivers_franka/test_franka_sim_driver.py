@@ -30,6 +30,7 @@ from runtime.config.schema import FrankyDriver
 from runtime.contracts import JointCommand
 from runtime.kinematics import ArmKinematics
 from runtime.robots.models import arm_spec
+from runtime.sim_pace import SimPace
 from runtime.vendor_limits import FR3
 from runtime.zenoh_session import free_tcp_port, open_session
 from sim_mocks.franka_sim.process import FrankaSimProcess
@@ -298,6 +299,25 @@ def test_frames_and_state_arrive_over_zenoh(session, sim):
         assert st.q.shape == (7,) and 0.0 <= st.gripper <= 1.0
     finally:
         cam.close()
+        sub.close()
+
+
+def test_the_sim_state_carries_the_simulators_clock_which_never_runs_ahead_of_real_time(session, sim):
+    """extra["sim_time"] (runtime/sim_pace.py reads the simulator's pace from it): it advances, paced against
+    absolute deadlines and never faster than the monotonic clock (how much slower depends on the machine's load)."""
+    sub = SimStateSubscriber(session, sim.state_key)
+    pace = SimPace()
+    try:
+        first = sub.latest(timeout=10.0)
+        assert first is not None and isinstance(first.extra["sim_time"], float)
+        deadline = time.monotonic() + 20.0
+        while pace.ratio() is None and time.monotonic() < deadline:
+            pace.add(sub.latest())
+            time.sleep(0.1)
+        assert pace.ratio() is not None
+        assert sub.latest().extra["sim_time"] > first.extra["sim_time"]
+        assert 0.0 < pace.ratio() <= 1.1
+    finally:
         sub.close()
 
 
