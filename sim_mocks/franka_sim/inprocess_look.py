@@ -15,7 +15,11 @@ time the model drove the arm off the workspace. `wear_inprocess_look` closes tha
   origins are the same; franky-sim turns its right finger body half a turn about z (quat "0 0 0 1", its slide axis
   +y in that frame is the hand's -y, our right finger's axis), so the right finger's geoms go in through that turn.
 - The ground plane (world z = 0, where our floor is) gets our floor's colour instead of the checker.
-- The shadow map and multisampling are the in-process scene's (sim_mocks/scenes/lights.py `set_headlight`).
+- The key light casts shadows, as in the in-process scene, at a cost a 2-core machine can pay beside the simulator
+  and the policy: a 512 shadow map without multisampling. Rendered at 640 x 576 and taken to the policy's 128 px
+  crop, that frame differs from the in-process render (1024 map, 2x MSAA at 233 x 209) by 1.70 grey levels on
+  average, the 1024 / 2x render by 1.68, while it costs 34 ms of CPU per frame instead of 92 (llvmpipe on EGL;
+  no shadows: 15 ms but 8.8 grey levels off).
 
 Collision meshes, fingertip pads, inertias, joints and actuators are franky-sim's own and unchanged.
 """
@@ -33,6 +37,7 @@ VISUAL_CLASS = "visual"  # franky-sim's fr3.xml default class of its visual mesh
 HIDDEN_GROUP = "5"  # where they go: not drawn (mjvOption.geomgroup[5] is 0 by default)
 GROUND_GEOM = "ground"  # franky-sim's ground plane
 FLOOR_RGBA = "0.35 0.37 0.40 1"  # sim_mocks/scenes/table.py add_floor
+SHADOW_MAP = 512  # px, see the module doc
 FLOOR_SIZE = "5 5 0.1"  # its size (a plane collides everywhere; the size is only how far it is drawn)
 
 # our body -> (franky-sim body without its robot prefix, quat of our body in franky-sim's, MuJoCo w x y z)
@@ -71,7 +76,7 @@ def wear_inprocess_look(scene: ET.Element, robot_prefix: str, model: str = "fr3"
         ground.attrib.pop("material", None)
         ground.set("rgba", FLOOR_RGBA)
         ground.set("size", FLOOR_SIZE)
-    set_headlight(scene)
+    set_headlight(scene, shadowsize=SHADOW_MAP, offsamples=0)
     return added
 
 

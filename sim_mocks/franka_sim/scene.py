@@ -118,7 +118,7 @@ def build_franka_scene(scene: str = "franka_table", seed: int = 0, initial_q=Non
             sim.worldbody.remove(light)
     names = add_scene_pieces(sim.scene, scene, seed, base_pose=t_world_base, floor=False)
     # drawn as the in-process scene the policy's demonstrations were rendered in (our FR3's geoms instead of
-    # franky-sim's meshes, our floor's colour, the same shadow map): ~55 ms per 640x576 frame on EGL/CPU, where
+    # franky-sim's meshes, our floor's colour, shadows): ~34 ms of CPU per 640x576 frame on EGL/CPU, where
     # franky-sim's own meshes and quality (4096 shadow maps, 8x MSAA) cost ~0.8 s
     wear_inprocess_look(sim.scene, ROBOT_PREFIX, spec.arm_model)
     fs = FrankaScene(sim=sim, robot=robot, spec=spec, t_world_base=t_world_base, object_names=names)

@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
+import cv2
 import mujoco
 import numpy as np
 from franky_sim.mujoco_simulator import MujocoSimulator
 
+from runtime.sim_time.camera import crop_render_plan
 from sim_mocks.franka_sim.inprocess_look import LOOK_PREFIX, wear_inprocess_look
 from sim_mocks.franka_sim.scene import ROBOT_PREFIX, build_franka_scene, compile_at_start
 from sim_mocks.scenes.assets import compile_mjcf
@@ -17,6 +19,8 @@ from sim_mocks.world import SimWorld
 
 Q = np.array([0.3, -0.3, 0.1, -2.2, 0.05, 2.0, 0.9])
 FINGER = 0.03  # m, each finger's opening
+CROP = (120, 184, 352)  # runtime/robots/franka_sim.yaml cameras[0].crop
+SIZE = 128  # px, the shipped model's image
 
 
 def _franky_model(q=Q, finger=FINGER) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -77,20 +81,25 @@ def test_the_look_changes_no_mass_inertia_or_contact_of_franky_sims_arm():
     assert touching(dressed) == touching(plain)
 
 
-def test_the_camera_sees_the_in_process_scene_at_the_same_joint_angles():
+def test_the_policy_sees_the_in_process_scene_at_the_same_joint_angles():
+    """franky-sim's 640 x 576 frame, cropped to the profile's workspace square and taken to 128 px, against the
+    in-process scene rendered as SimTimeCamera renders it for a 128-px policy (runtime/sim_time/camera.py)."""
     model, data = _franky_model()
     world = _inprocess_world()
     camera = world.camera_name
-    h, w = 144, 160  # the 640 x 576 frame at a quarter
-    with mujoco.Renderer(model, h, w) as r:
+    left, top, side = CROP
+    with mujoco.Renderer(model, 576, 640) as r:
         r.update_scene(data, camera=camera)
-        franky = r.render().astype(int)
+        square = r.render()[top:top + side, left:left + side]
+    franky = cv2.resize(square, (SIZE, SIZE), interpolation=cv2.INTER_AREA).astype(int)
+    w, h, (bx, by, bs) = crop_render_plan(640, 576, CROP, SIZE)
     with mujoco.Renderer(world.model, h, w) as r:
         r.update_scene(world.data, camera=camera)
-        inprocess = r.render().astype(int)
+        inprocess = r.render()[by:by + bs, bx:bx + bs].astype(int)
     world.close()
-    # the arm, floor, shadows and objects agree; the objects' edges differ by their settling (the in-process
-    # world drops them for 0.3 s at reset, this scene is at its first compile): franky-sim's own meshes and
-    # checker floor gave a mean difference of 19 grey levels
-    assert np.abs(franky - inprocess).mean() < 1.5
-    assert (np.abs(franky - inprocess).sum(axis=2) > 60).mean() < 0.02
+    # the arm, floor, shadows and objects agree; what differs is resampling and the objects' settling (the
+    # in-process world drops them for 0.3 s at reset, this scene is at its first compile). franky-sim's own meshes
+    # and checker floor, without shadows, were 19 grey levels off on average at full size
+    diff = np.abs(franky - inprocess)
+    assert diff.mean() < 3.0
+    assert (diff.sum(axis=2) > 90).mean() < 0.03
