@@ -4,7 +4,7 @@
                 [--ensembles adaptive,temporal,chunking,none] [--seeds 100000 | 100000-100019 | 5,9,12]
                 [--policy small-model:FILE | scripted] [--workers 2] [--out DIR] [--max-seconds 45]
                 [--latency-ms MS (default: measured)] [--image-size 224] [--no-randomize]
-                [--cfg-scale S] [--ddim-steps N]
+                [--cfg-scale S] [--ddim-steps N] [--real-time]
 
 Every (instruction, ensemble) pair runs the same --episodes layouts: episode j uses scene seed j of --seeds (a
 start S means S, S+1, ...), so the ensembles are compared on identical scenes (a paired comparison). The default
@@ -16,6 +16,9 @@ Each episode is a full simulated-time session (runtime/sim_time/session.py: the 
 safety layer, the policy's latency simulated) with the ensemble kind switched per run (policy.ensemble.kind); it
 succeeds when the simulator's task check holds (sim_mocks/tasks.py). Episodes run in --workers processes
 (runtime.child_process.worker_pool), with a progress bar.
+
+--real-time runs each attempt as a real-time cogact-run through the vendor protocol instead, one at a time
+(runtime/sim_time/real_time_eval.py): what simulated time cannot show, at the price of wall-clock time.
 
 Printed: the success table (rows: instructions and their pool "all", columns: ensembles) with 95 % Wilson
 intervals (runtime/sim_time/eval_report.py). Written to --out: eval.csv (one line per cell), eval.png (bar chart
@@ -106,7 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--instructions", default="put the red block on the blue plate",
                    help='"all" (every instruction the scene understands) or instructions separated by ";"')
     p.add_argument("--episodes", type=int, default=20, help="layouts per instruction and ensemble")
-    p.add_argument("--ensembles", default="adaptive,temporal,chunking", help=f"comma list of {', '.join(ENSEMBLES)}")
+    p.add_argument("--ensembles", default=None,
+                   help=f"comma list of {', '.join(ENSEMBLES)} (default adaptive,temporal,chunking; with --real-time "
+                        "the robot YAML's)")
     p.add_argument("--seeds", default=str(HELD_OUT_SEED), help="held-out scene seeds: START, A-B or a,b,c")
     p.add_argument("--policy", default=None,
                    help="small-model:FILE | scripted | checkpoint:DIR (default: the robot YAML's policy)")
@@ -116,6 +121,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override of the YAML's policy.cfg_scale: classifier-free guidance, on iff > 1")
     p.add_argument("--ddim-steps", type=int, default=None, metavar="N", help="override of the YAML's policy.ddim_steps")
     p.add_argument("--out", default=None, help="folder for eval.csv / eval.png / eval.json (default runs/eval-ROBOT)")
+    p.add_argument("--real-time", action="store_true",
+                   help="each attempt a real-time cogact-run through the vendor protocol, one at a time "
+                        "(runtime/sim_time/real_time_eval.py): the YAML's ensemble, no scene randomization, the "
+                        "policy's own latency")
     add_episode_options(p)
     p.set_defaults(latency_ms=None)
     for action in p._actions:
@@ -172,8 +181,18 @@ def main(argv: list[str] | None = None) -> int:
     if pol.source in ("small_model", "checkpoint") and pol.checkpoint and not loaded.resolve(pol.checkpoint).exists():
         where = "--policy" if args.policy else f"{loaded.path}: policy.checkpoint"
         return fail(f"{where}: {loaded.resolve(pol.checkpoint)} does not exist")
+    if args.real_time:
+        given = [a for a, v in (("--latency-ms", args.latency_ms), ("--cfg-scale", args.cfg_scale),
+                                ("--ddim-steps", args.ddim_steps)) if v is not None]
+        if given:
+            return fail(f"--real-time: {', '.join(given)} set what a simulated-time episode simulates; a real-time "
+                        "attempt runs the robot YAML's policy settings with the policy's own latency")
+        if args.ensembles is not None and args.ensembles.strip() != pol.ensemble.kind:
+            return fail(f"--real-time runs the robot YAML's ensemble ({pol.ensemble.kind}); --ensembles "
+                        f"{args.ensembles!r} needs simulated time")
     try:
-        ensembles = parse_ensembles(args.ensembles)
+        default_ensembles = pol.ensemble.kind if args.real_time else "adaptive,temporal,chunking"
+        ensembles = parse_ensembles(args.ensembles or default_ensembles)
         seeds = parse_seeds(args.seeds, args.episodes)
     except ValueError as e:
         return fail(str(e))
@@ -195,6 +214,9 @@ def main(argv: list[str] | None = None) -> int:
             return fail(f"--{str(e).replace('_', '-', 1)}")
     out = Path(args.out) if args.out else Path("runs") / f"eval-{cfg.name}"
     out.mkdir(parents=True, exist_ok=True)
+
+    if args.real_time:
+        return _real_time(args, cfg, instructions, ensembles[0], seeds, out)
 
     from tqdm import tqdm
 
@@ -251,6 +273,51 @@ def main(argv: list[str] | None = None) -> int:
     report_faults(rows)
     png_path = write_bar_chart(cells, instructions, ensembles, out / "eval.png", title)  # last: the table is out
     print(f"written: {csv_path}, {png_path}, {out / 'eval.json'}")
+    return 0
+
+
+def _real_time(args: argparse.Namespace, cfg, instructions: list[str], ensemble: str, seeds: list[int],
+               out: Path) -> int:
+    """--real-time: every (layout, instruction) as one real-time cogact-run, in order (real_time_eval.py)."""
+    from tqdm import tqdm
+
+    from runtime.sim_time.real_time_eval import format_real_time_figures, run_attempts
+
+    jobs = [{"instruction": ins, "ensemble": ensemble, "seed": seed, "robot": args.robot, "policy": args.policy,
+             "precision": args.precision, "max_seconds": args.max_seconds}
+            for seed in seeds for ins in instructions]
+    policy_name = (args.policy or f"{cfg.policy.source} (robot YAML)") + (f", {args.precision}" if args.precision else "")
+    print(f"cogact-eval: {len(jobs)} real-time attempts on {cfg.name}, policy {policy_name}, ensemble {ensemble}: "
+          f"{len(instructions)} instructions x {args.episodes} layouts (seeds {seeds[0]}..{seeds[-1]}), one at a "
+          f"time, up to {args.max_seconds:g} s each -> {out}", file=sys.stderr)
+    t0 = time.perf_counter()
+    done: list[dict] = []
+    with tqdm(total=len(jobs), unit="attempt", dynamic_ncols=True) as bar:
+        def on_row(row: dict) -> None:
+            done.append(row)
+            bar.update(1)
+            bar.set_postfix(success=f"{sum(r['success'] for r in done)}/{len(done)}")
+
+        rows = run_attempts(jobs, on_row)
+    wall = time.perf_counter() - t0
+    cells = tabulate(rows, instructions, [ensemble])
+    title = f"{cfg.name} in real time, policy {policy_name}, {args.episodes} held-out layouts per cell"
+    csv_path = write_csv(cells, out / "eval.csv")
+    (out / "eval.json").write_text(json.dumps({
+        "robot": cfg.name, "real_time": True, "policy": policy_name, "instructions": instructions,
+        "ensembles": [ensemble], "seeds": seeds, "episodes_per_cell": args.episodes, "randomize": False,
+        "max_seconds": args.max_seconds, "wall_s": round(wall, 1),
+        "cells": [{"instruction": c.instruction, "ensemble": c.ensemble, "episodes": c.episodes,
+                   "successes": c.successes, "ci95": list(c.ci)} for c in cells],
+        "attempts": rows}, indent=1))
+    print(f"success on {title} (95 % Wilson intervals):")
+    print(format_table(cells, instructions, [ensemble]))
+    print(format_real_time_figures(rows))
+    faults = [r for r in rows if "fault" in r]
+    if faults:
+        print(f"{len(faults)} attempts ended in a fault (counted as failures); see eval.json", file=sys.stderr)
+    png_path = write_bar_chart(cells, instructions, [ensemble], out / "eval.png", title)
+    print(f"{len(rows)} attempts in {wall:.0f} s wall; written: {csv_path}, {png_path}, {out / 'eval.json'}")
     return 0
 
 
