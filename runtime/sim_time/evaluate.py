@@ -281,7 +281,7 @@ def _real_time(args: argparse.Namespace, cfg, instructions: list[str], ensemble:
     """--real-time: every (layout, instruction) as one real-time cogact-run, in order (real_time_eval.py)."""
     from tqdm import tqdm
 
-    from runtime.sim_time.real_time_eval import format_real_time_figures, run_attempts
+    from runtime.sim_time.real_time_eval import format_real_time_figures, run_attempts  # only with --real-time
 
     jobs = [{"instruction": ins, "ensemble": ensemble, "seed": seed, "robot": args.robot, "policy": args.policy,
              "precision": args.precision, "max_seconds": args.max_seconds}
