@@ -38,7 +38,8 @@ policy:
   checkpoint: ../../policy/weights/cogact_small_sim.pt
   threads: 1                # the model's torch threads: the loop and the simulator share 2 cores
   # bf16 where the CPU computes it natively (AMX / AVX512-BF16; fp32 elsewhere): the model's ~150 ms per chunk in
-  # fp32 beside franky-sim held the simulator to ~0.75x real time on a 2-core machine, ~70 ms keeps it at ~1x
+  # fp32 beside franky-sim held the simulator to 0.73-0.81x real time on a 2-core machine; at 60-100 ms it ran at
+  # 0.84-1.00x (0.69-0.92x while the VM was slower), which the run's summary reports
   precision: auto
   instruction: put the red block on the blue plate
   action_frame: base        # CogACT's Franka setup: actions in the robot frame

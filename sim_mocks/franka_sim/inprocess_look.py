@@ -14,7 +14,7 @@ time the model drove the arm off the workspace. `wear_inprocess_look` closes tha
   materials. The two models share franka_description's link frames (link0-7 and hand coincide), and the fingers'
   origins are the same; franky-sim turns its right finger body half a turn about z (quat "0 0 0 1", its slide axis
   +y in that frame is the hand's -y, our right finger's axis), so the right finger's geoms go in through that turn.
-- The ground plane (world z = 0, where our floor is) gets our floor's colour instead of the checker.
+- The ground plane (world z = 0, where our floor is) gets our floor's colour and drawn size instead of the checker.
 - The key light casts shadows, as in the in-process scene, at a cost a 2-core machine can pay beside the simulator
   and the policy: a 512 shadow map without multisampling. Rendered at 640 x 576 and taken to the policy's 128 px
   crop, that frame differs from the in-process render (1024 map, 2x MSAA at 233 x 209) by 1.70 grey levels on
@@ -31,14 +31,13 @@ import xml.etree.ElementTree as ET
 
 from runtime.robots.models import mjcf_path
 from sim_mocks.scenes.lights import set_headlight
+from sim_mocks.scenes.table import FLOOR_RGBA, FLOOR_SIZE
 
 LOOK_PREFIX = "look_"  # names of the added geoms and materials, so they never clash with franky-sim's
 VISUAL_CLASS = "visual"  # franky-sim's fr3.xml default class of its visual meshes
 HIDDEN_GROUP = "5"  # where they go: not drawn (mjvOption.geomgroup[5] is 0 by default)
 GROUND_GEOM = "ground"  # franky-sim's ground plane
-FLOOR_RGBA = "0.35 0.37 0.40 1"  # sim_mocks/scenes/table.py add_floor
 SHADOW_MAP = 512  # px, see the module doc
-FLOOR_SIZE = "5 5 0.1"  # its size (a plane collides everywhere; the size is only how far it is drawn)
 
 # our body -> (franky-sim body without its robot prefix, quat of our body in franky-sim's, MuJoCo w x y z)
 BODY_PAIRS: dict[str, tuple[str, str | None]] = {

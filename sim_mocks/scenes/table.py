@@ -46,10 +46,14 @@ def add_table(worldbody: ET.Element, base_pose=None, spec: TableSpec = TableSpec
     return name
 
 
+FLOOR_RGBA = "0.35 0.37 0.40 1"
+FLOOR_SIZE = "5 5 0.1"  # half-extents (m) as drawn: a plane collides everywhere
+
+
 def add_floor(worldbody: ET.Element, base_pose=None, table: TableSpec = TableSpec(), name: str = "floor") -> str:
     """A floor plane at z = -table.height of the base frame (skip it where the host scene has its own ground)."""
     t_wb = as_pose(base_pose)
     p = t_wb[:3, :3] @ np.array([0.0, 0.0, -table.height]) + t_wb[:3, 3]
-    ET.SubElement(worldbody, "geom", name=name, type="plane", size="5 5 0.1", pos=fmt(p),
-                  rgba="0.35 0.37 0.40 1", contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY)
+    ET.SubElement(worldbody, "geom", name=name, type="plane", size=FLOOR_SIZE, pos=fmt(p),
+                  rgba=FLOOR_RGBA, contype=WORLD_CONTYPE, conaffinity=WORLD_CONAFFINITY)
     return name
