@@ -42,11 +42,7 @@ from franky_sim.mujoco_simulator import FrankaMujocoRobot, MujocoSimulator
 
 from calibration.board import BoardSpec
 from runtime.robots.models import arm_spec
-from sim_mocks.charuco_in_scene import (
-    add_charuco_board,
-    camera_pose,
-    mount_facing_camera,
-)
+from sim_mocks.charuco_in_scene import add_charuco_board, camera_pose, mount_facing_camera
 from sim_mocks.franka_sim.inprocess_look import wear_inprocess_look
 from sim_mocks.scenes.assets import compile_mjcf
 from sim_mocks.scenes.camera import camera_spec
