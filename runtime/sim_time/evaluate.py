@@ -103,6 +103,12 @@ def _attempt(job: dict) -> dict:
             "wall_s": round(time.perf_counter() - t0, 2), "digest": res.digest[:16], **res.progress}
 
 
+def cells_json(cells) -> list[dict]:
+    """eval.json's "cells": one object per (instruction, ensemble) with its count and 95 % Wilson interval."""
+    return [{"instruction": c.instruction, "ensemble": c.ensemble, "episodes": c.episodes, "successes": c.successes,
+             "ci95": list(c.ci)} for c in cells]
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cogact-eval", description=__doc__.split("\n\n")[0])
     p.add_argument("--robot", required=True, help="sim profile: realman_sim or franka_sim")
@@ -260,8 +266,7 @@ def main(argv: list[str] | None = None) -> int:
         "max_seconds": args.max_seconds, "cfg_scale": sampler.get("cfg_scale", pol.cfg_scale),
         "ddim_steps": sampler.get("ddim_steps", pol.ddim_steps),
         "simulated_s": round(sim_total, 1), "wall_s": round(wall, 1),
-        "cells": [{"instruction": c.instruction, "ensemble": c.ensemble, "episodes": c.episodes,
-                   "successes": c.successes, "ci95": list(c.ci)} for c in cells],
+        "cells": cells_json(cells),
         "attempts": rows}, indent=1))
     print(f"success on {title} (95 % Wilson intervals):")
     print(table)
@@ -307,8 +312,7 @@ def _real_time(args: argparse.Namespace, cfg, instructions: list[str], ensemble:
         "robot": cfg.name, "real_time": True, "policy": policy_name, "instructions": instructions,
         "ensembles": [ensemble], "seeds": seeds, "episodes_per_cell": args.episodes, "randomize": False,
         "max_seconds": args.max_seconds, "wall_s": round(wall, 1),
-        "cells": [{"instruction": c.instruction, "ensemble": c.ensemble, "episodes": c.episodes,
-                   "successes": c.successes, "ci95": list(c.ci)} for c in cells],
+        "cells": cells_json(cells),
         "attempts": rows}, indent=1))
     print(f"success on {title} (95 % Wilson intervals):")
     print(format_table(cells, instructions, [ensemble]))

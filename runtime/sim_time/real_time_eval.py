@@ -26,6 +26,7 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+from statistics import median
 from typing import Callable, Sequence
 
 from runtime import child_process
@@ -88,16 +89,12 @@ def run_attempts(jobs: Sequence[dict], on_row: Callable[[dict], None],
 def format_real_time_figures(rows: Sequence[dict]) -> str:
     """Median time to done of the completed attempts, the simulator's pace and the policy's round trip."""
 
-    def median(values):
-        v = sorted(x for x in values if x is not None)
-        return None if not v else (v[len(v) // 2] if len(v) % 2 else 0.5 * (v[len(v) // 2 - 1] + v[len(v) // 2]))
-
-    done = median(r["elapsed_s"] for r in rows if r["success"])
+    done = [r["elapsed_s"] for r in rows if r["success"] and r["elapsed_s"] is not None]
     paces = [r["sim_pace"] for r in rows if r["sim_pace"] is not None]
-    rt = median(r["round_trip_ms"] for r in rows)
-    parts = [f"completed attempts took a median {done:.1f} s" if done is not None else "no attempt completed"]
+    trips = [r["round_trip_ms"] for r in rows if r["round_trip_ms"] is not None]
+    parts = [f"completed attempts took a median {median(done):.1f} s" if done else "no attempt completed"]
     if paces:
         parts.append(f"simulator at {min(paces):.2f}-{max(paces):.2f}x real time (median {median(paces):.2f})")
-    if rt is not None:
-        parts.append(f"policy round trip median {rt:.0f} ms")
+    if trips:
+        parts.append(f"policy round trip median {median(trips):.0f} ms")
     return "; ".join(parts)
