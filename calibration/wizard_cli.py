@@ -42,6 +42,7 @@ from calibration.motion_link import ReadOnlyMotion
 from runtime.child_process import watch_lifeline
 from runtime.contracts.devices import DriverError
 from runtime.contracts.exit_codes import ExitCode
+from runtime.teardown_deadline import TeardownDeadline, dump_stacks_on_sigusr1, run_then_unwind
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -101,6 +102,7 @@ def _interrupt_startup(signum, _frame) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     watch_lifeline()  # when a test or a supervisor started this process: die with it
+    dump_stacks_on_sigusr1()
     args = _parser().parse_args(argv)
     from runtime.config.load import ConfigError, load_robot_config  # fast start: pydantic loads after --help
 
@@ -133,15 +135,17 @@ def main(argv: list[str] | None = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     if main_thread:  # installed explicitly: a background start leaves SIGINT ignored
         old = {s: signal.signal(s, _interrupt_startup) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        with ExitStack() as stack:
-            try:
-                return _calibrate(loaded, cfg, args, out, sim_board, stack)
-            except (LaunchError, DriverError, SimLaunchError) as e:
-                return _fail(f"error: {e}; nothing written")
-            except (_StartupInterrupted, KeyboardInterrupt) as e:
-                return _fail(f"interrupted ({e or 'SIGINT'}) while nothing was commanded; nothing written",
-                             ExitCode.INTERRUPTED)
+    def body(stack: ExitStack) -> int:
+        try:
+            return _calibrate(loaded, cfg, args, out, sim_board, stack)
+        except (LaunchError, DriverError, SimLaunchError) as e:
+            return _fail(f"error: {e}; nothing written")
+        except (_StartupInterrupted, KeyboardInterrupt) as e:
+            return _fail(f"interrupted ({e or 'SIGINT'}) while nothing was commanded; nothing written",
+                         ExitCode.INTERRUPTED)
+
+    try:  # the stack unwinds under a deadline: a teardown that hangs is reported and ends (runtime/teardown_deadline.py)
+        return run_then_unwind(body, ExitCode.RUNTIME_ERROR, TeardownDeadline(log=_log))
     finally:
         if main_thread:
             for s, h in old.items():

@@ -41,6 +41,7 @@ from runtime.sim_launcher import SimLaunchError
 from runtime.sim_pace import SimPace
 from runtime.stack import GripperChannel, build_session_parts
 from runtime.status_line import StatusPrinter
+from runtime.teardown_deadline import TeardownDeadline, dump_stacks_on_sigusr1, run_then_unwind
 from runtime.vendor_limits import arm_limits
 from runtime.viewer.attach import start_viewer
 from runtime.viewer.rerun_log import ViewerError
@@ -408,7 +409,7 @@ def run_session(loaded: LoadedConfig, args) -> int:
     def log(msg: str) -> None:
         print(f"cogact-run: {msg}", file=sys.stderr, flush=True)
 
-    with ExitStack() as stack:
+    def body(stack: ExitStack) -> int:
         try:
             return build_and_run(loaded, args, stack, log)
         except ConfigError as e:  # runtime.preflight: a bad input, found before anything started
@@ -420,3 +421,7 @@ def run_session(loaded: LoadedConfig, args) -> int:
         except KeyboardInterrupt:
             log("interrupted during start-up; nothing was moving")
             return int(ExitCode.INTERRUPTED)
+
+    dump_stacks_on_sigusr1()
+    # the stack unwinds under a deadline: a teardown that hangs is reported and ends (runtime/teardown_deadline.py)
+    return run_then_unwind(body, ExitCode.RUNTIME_ERROR, TeardownDeadline(log=log))
