@@ -7,8 +7,9 @@ one object of that kind):
     put the {color} block in/into the basket
 
 Success (all from ground truth, base frame; object frames sit at their bottom centres):
-- on a plate: the block's centre is over the plate (horizontal distance < plate radius - 1 cm), its bottom rests on
-  the plate's top (within 1.5 cm), it is upright-ish, at rest, and neither finger touches it;
+- on a plate: the block's centre is over the plate (horizontal distance < plate radius - 1 cm), it lies flat on one
+  of its faces (a cube has no up: the face nearest to facing down within 20 deg of it) with that face on the plate's
+  top (within 1.5 cm), at rest, and neither finger touches it;
 - cup into cup: the inner cup's axis is within 1.5 cm of the outer cup's, its bottom is above the outer cup's bottom
   and below its rim, both are upright (tilt < 20 deg), the inner cup is at rest and not held;
 - in the basket: the block's centre is inside the basket's inner walls and below its rim, at rest, not held.
@@ -138,6 +139,16 @@ def _tilt_deg(t: np.ndarray) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, float(t[2, 2])))))
 
 
+def _cube_tilt_deg(t: np.ndarray) -> float:
+    """How far the cube is from lying flat on whichever face is lowest: its axis nearest to vertical, either way."""
+    return math.degrees(math.acos(min(1.0, float(np.max(np.abs(t[2, :3]))))))
+
+
+def _cube_centre(t: np.ndarray) -> np.ndarray:
+    """The block's frame sits at the centre of the face it was made standing on; its centre is half a side above."""
+    return t[:3, 3] + t[:3, 2] * (BLOCK_SIZE / 2)
+
+
 def check_task(task: Task, state: SceneState) -> TaskStatus:
     """Is the task done in this state? The detail says why not."""
     poses = state.object_poses()
@@ -148,12 +159,16 @@ def check_task(task: Task, state: SceneState) -> TaskStatus:
     horizontal = float(np.hypot(offset[0], offset[1]))
 
     if task.kind == "block_on_plate":
+        centre = _cube_centre(obj) - target[:3, 3]
+        horizontal = float(np.hypot(centre[0], centre[1]))
         if horizontal > PLATE_RADIUS - 0.01:
             return TaskStatus(NOT_AT_TARGET,
                               f"{task.obj} is {horizontal * 100:.1f} cm from the centre of {task.target}")
-        if abs(offset[2] - PLATE_THICKNESS) > 0.015 or _tilt_deg(obj) > MAX_TILT_DEG:
+        bottom = centre[2] - BLOCK_SIZE / 2  # of the lowest face, when it lies flat
+        if abs(bottom - PLATE_THICKNESS) > 0.015 or _cube_tilt_deg(obj) > MAX_TILT_DEG:
             return TaskStatus(NOT_SET_DOWN,
-                              f"{task.obj} is not resting on {task.target} (height {offset[2] * 100:.1f} cm)")
+                              f"{task.obj} is not resting on {task.target} (height {bottom * 100:.1f} cm, "
+                              f"{_cube_tilt_deg(obj):.0f} deg from lying flat)")
     elif task.kind == "cup_in_cup":
         if _tilt_deg(obj) > MAX_TILT_DEG or _tilt_deg(target) > MAX_TILT_DEG:
             return TaskStatus(NOT_SET_DOWN, f"{task.obj} or {task.target} is tipped over")
@@ -163,7 +178,7 @@ def check_task(task: Task, state: SceneState) -> TaskStatus:
             return TaskStatus(NOT_SET_DOWN,
                               f"{task.obj}'s bottom is {offset[2] * 100:.1f} cm above {task.target}'s bottom")
     elif task.kind == "block_in_basket":
-        local = np.linalg.inv(target) @ np.append(obj[:3, 3] + obj[:3, 2] * BLOCK_SIZE / 2, 1.0)
+        local = np.linalg.inv(target) @ np.append(_cube_centre(obj), 1.0)
         inner = BASKET_HALF - BASKET_WALL
         if max(abs(local[0]), abs(local[1])) > inner or not 0.0 < local[2] < BASKET_HEIGHT:
             return TaskStatus(NOT_AT_TARGET, f"{task.obj} is not inside {task.target}")

@@ -328,6 +328,34 @@ def test_block_on_plate_success_and_failure(world: SimWorld) -> None:
     assert checker.success(), checker.status().detail
 
 
+def test_a_block_lying_on_another_face_is_on_the_plate_too(world: SimWorld) -> None:
+    # a cube has no up: dropped onto the plate, it may come to rest on a side face (seen in the learned model's
+    # attempts), and then it lies on the plate as much as standing on its bottom face does
+    world.reset(1)
+    checker = TaskChecker(world, "put the red block on the blue plate")
+    plate = world.object_poses()["blue_plate"]
+    on_side = plate.copy()
+    on_side[:3, :3] = plate[:3, :3] @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # a quarter turn about x
+    # the block's frame is at its bottom face's centre: on its side, that point is half a side up and to the side
+    on_side[:3, 3] += plate[:3, 2] * (PLATE_THICKNESS + BLOCK_SIZE / 2 + 0.002) + on_side[:3, 2] * (-BLOCK_SIZE / 2)
+    world.set_object_pose("red_block", on_side)
+    _settle(world)
+    pose = world.object_poses()["red_block"]
+    assert abs(pose[2, 2]) < 0.05, pose  # still on its side: the old upright test would fail it
+    assert checker.success(), checker.status().detail
+    in_air = on_side.copy()
+    in_air[:3, 3] += plate[:3, 2] * 0.06
+    world.set_object_pose("red_block", in_air)
+    assert checker.status().why == NOT_SET_DOWN, checker.status().detail
+    tilted = plate.copy()  # balanced on an edge in the air, 45 deg from every face: not lying flat
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    tilted[:3, :3] = plate[:3, :3] @ np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+    tilted[:3, 3] += plate[:3, 2] * (PLATE_THICKNESS + 0.01)
+    world.set_object_pose("red_block", tilted)
+    status = checker.status()
+    assert status.why == NOT_SET_DOWN and "45 deg from lying flat" in status.detail, status.detail
+
+
 def test_block_held_over_the_plate_is_not_success(world: SimWorld) -> None:
     world.reset(0)
     pick(world, "red_block", lift=0.05)
