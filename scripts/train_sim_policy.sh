@@ -23,15 +23,21 @@
 # 7. stage 7: 150 more expert attempts per arm on the weakest instructions only (red block on blue plate and the two
 #    cup stackings; franka_sim seeds 1300..1449 through the crop, realman_sim seeds 1600..1749), STEPS7 steps from
 #    stage 6's model on every episode of stages 3-7, lr 1e-4 on the cosine with the weights averaged again;
-# 8. the model copied to WORK_DIR/cogact_small_sim.pt (copy it over policy/weights/ to ship it).
+# 8. stage 8: 120 more expert attempts per arm of red block on blue plate (franka_sim seeds 1500..1619 through the
+#    crop, realman_sim seeds 1800..1919), STEPS8 steps from stage 7's model on every episode of stages 3-8, lr 1e-4
+#    on a third cosine with the weights averaged again;
+# 9. the model copied to WORK_DIR/cogact_small_sim.pt (copy it over policy/weights/ to ship it).
 #
 # Held out of training entirely (the language-generalisation test of cogact-eval):
 #   "put the green block on the yellow plate", "put the yellow block on the blue plate".
 # Measured on the 2-core development VMs: demonstrations ~20 min, training 45 + 39 min (Intel, bf16 on AMX); stage 3
 # demonstrations 9 + 5 min, training 33 min (AMD EPYC, fp32: no bf16 units); stage 4 demonstrations ~5 + 4 min,
 # training 42 min (AMD EPYC, fp32); stage 5 demonstrations 6 + 6 min, training 14 min, stage 6 training 45 min,
-# stage 7 demonstrations 7 + 5 min, training 43 min (AMD EPYC, bf16 on AVX512-BF16) (see the closing notes of
-# issue 11).
+# stage 7 demonstrations 7 + 5 min, training 43 min, stage 8 demonstrations 6 + 5 min, training 44 min (AMD EPYC,
+# bf16 on AVX512-BF16) (see the closing notes of issue 11).
+# The shipped model's demonstrations were all recorded before the task checker counted a block lying on a side face
+# as on its plate (sim_mocks/tasks.py, after stage 8 was recorded): a run now also keeps the few expert episodes whose
+# block came to rest that way, so its episode set can differ from the shipped one's by those.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-runs/sim_policy}
@@ -44,6 +50,7 @@ STEPS4=${STEPS4:-2000}
 STEPS5=${STEPS5:-3000}
 STEPS6=${STEPS6:-6000}
 STEPS7=${STEPS7:-6000}
+STEPS8=${STEPS8:-6000}
 
 # demos ROBOT FOLDER EPISODES SEED [FLAG...]: cogact-demos into WORK/FOLDER/ROBOT, unless a finished run is there
 demos() {
@@ -111,5 +118,16 @@ for robot in franka_sim realman_sim; do demos "$robot" demos_stage7 150 "${SEED7
   "${TRAIN567[@]}" --lr 1e-4 --max-cache-mb 8192 --lr-schedule cosine --warmup-steps 200 --ema 0.999 --save-every 1500 \
   --steps "$STEPS7" --output "$WORK/train_stage7" --small-model "$WORK/train_stage6/model/small_policy.pt" --seed 17
 
-cp "$WORK/train_stage7/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
-echo "model: $WORK/cogact_small_sim.pt ($(du -h "$WORK/cogact_small_sim.pt" | cut -f1)); loss curves: $WORK/train/loss_curve.png (stages 1-2), $WORK/train_stage{3,4,5,6,7}/loss_curve.png"
+# stage 8: the headline instruction (red block on blue plate) demonstrated again, stage 7 trained on from, a third
+# cosine
+declare -A SEED8=([franka_sim]=1500 [realman_sim]=1800)
+for robot in franka_sim realman_sim; do
+  demos "$robot" demos_stage8 120 "${SEED8[$robot]}" --instructions "put the red block on the blue plate"
+done
+"$BIN/cogact-train" --episodes "${DEMOS356[@]}" "$WORK/demos_stage7/franka_sim" "$WORK/demos_stage7/realman_sim" \
+  "$WORK/demos_stage8/franka_sim" "$WORK/demos_stage8/realman_sim" \
+  "${TRAIN567[@]}" --lr 1e-4 --max-cache-mb 8192 --lr-schedule cosine --warmup-steps 200 --ema 0.999 --save-every 1500 \
+  --steps "$STEPS8" --output "$WORK/train_stage8" --small-model "$WORK/train_stage7/model/small_policy.pt" --seed 19
+
+cp "$WORK/train_stage8/model/small_policy.pt" "$WORK/cogact_small_sim.pt"
+echo "model: $WORK/cogact_small_sim.pt ($(du -h "$WORK/cogact_small_sim.pt" | cut -f1)); loss curves: $WORK/train/loss_curve.png (stages 1-2), $WORK/train_stage{3,4,5,6,7,8}/loss_curve.png"
