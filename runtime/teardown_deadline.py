@@ -51,7 +51,7 @@ class TeardownDeadline:
         self._thread.start()
         try:
             faulthandler.dump_traceback_later(self.seconds + BACKSTOP_S, exit=True, file=sys.__stderr__)
-        except (ValueError, AttributeError, OSError, RuntimeError):  # no usable stderr (a daemon's closed fd 2): the thread alone
+        except (ValueError, AttributeError, OSError, RuntimeError):  # no stderr to write to: the thread alone
             pass
 
     def disarm(self) -> None:
