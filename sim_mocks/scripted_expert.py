@@ -55,7 +55,7 @@ from calibration.for_robot import load_t_base_cam
 from runtime.config.load import load_robot_config
 from runtime.contracts import ACTION_DIM, CHUNK_LENGTH
 from runtime.motion.frames import ActionFrame, matrix_to_rotvec, rotvec_to_matrix
-from sim_mocks.scenes.objects import BASKET_HEIGHT, BLOCK_SIZE, CUP_HEIGHT, CUP_TOP_RADIUS, CUP_WALL, PLATE_THICKNESS
+from sim_mocks.scenes.objects import BASKET_HEIGHT, CUP_HEIGHT, CUP_TOP_RADIUS, CUP_WALL, PLATE_THICKNESS, block_centre
 from sim_mocks.sim_state import SimState, decode_sim_state
 from sim_mocks.tasks import Task, parse_instruction
 
@@ -202,7 +202,7 @@ class ScriptedPlanner:
             # fingers close along the TCP's y axis: y radial, so x (the yaw) is tangential; pi-symmetric
             tangent_yaw = float(np.arctan2(toward_base[1], toward_base[0])) - np.pi / 2
             return p, top_down(grasp_yaw(current, tangent_yaw, np.pi))
-        p = obj[:3, 3] + obj[:3, 2] * (BLOCK_SIZE / 2)
+        p = block_centre(obj)
         return p, top_down(grasp_yaw(current, float(np.arctan2(obj[1, 0], obj[0, 0])), np.pi / 2))
 
     def goals(self, task: Task, state: SimState) -> Goals:

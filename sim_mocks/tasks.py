@@ -33,6 +33,7 @@ from sim_mocks.scenes.objects import (
     CUP_HEIGHT,
     PLATE_RADIUS,
     PLATE_THICKNESS,
+    block_centre,
 )
 
 REST_SPEED = 0.02  # m/s: slower than this counts as resting
@@ -144,32 +145,27 @@ def _cube_tilt_deg(t: np.ndarray) -> float:
     return math.degrees(math.acos(min(1.0, float(np.max(np.abs(t[2, :3]))))))
 
 
-def _cube_centre(t: np.ndarray) -> np.ndarray:
-    """The block's frame sits at the centre of the face it was made standing on; its centre is half a side above."""
-    return t[:3, 3] + t[:3, 2] * (BLOCK_SIZE / 2)
-
-
 def check_task(task: Task, state: SceneState) -> TaskStatus:
     """Is the task done in this state? The detail says why not."""
     poses = state.object_poses()
     obj, target = poses[task.obj], poses[task.target]
     held = any(state.contacts_between(f, task.obj) for f in state.finger_bodies)
     moving = state.object_speed(task.obj) > REST_SPEED
-    offset = obj[:3, 3] - target[:3, 3]
-    horizontal = float(np.hypot(offset[0], offset[1]))
 
     if task.kind == "block_on_plate":
-        centre = _cube_centre(obj) - target[:3, 3]
+        centre = block_centre(obj) - target[:3, 3]
         horizontal = float(np.hypot(centre[0], centre[1]))
         if horizontal > PLATE_RADIUS - 0.01:
             return TaskStatus(NOT_AT_TARGET,
                               f"{task.obj} is {horizontal * 100:.1f} cm from the centre of {task.target}")
         bottom = centre[2] - BLOCK_SIZE / 2  # of the lowest face, when it lies flat
-        if abs(bottom - PLATE_THICKNESS) > 0.015 or _cube_tilt_deg(obj) > MAX_TILT_DEG:
-            return TaskStatus(NOT_SET_DOWN,
-                              f"{task.obj} is not resting on {task.target} (height {bottom * 100:.1f} cm, "
-                              f"{_cube_tilt_deg(obj):.0f} deg from lying flat)")
+        tilt = _cube_tilt_deg(obj)
+        if abs(bottom - PLATE_THICKNESS) > 0.015 or tilt > MAX_TILT_DEG:
+            return TaskStatus(NOT_SET_DOWN, f"{task.obj} is not resting on {task.target} (height {bottom * 100:.1f} "
+                                            f"cm, {tilt:.0f} deg from lying flat)")
     elif task.kind == "cup_in_cup":
+        offset = obj[:3, 3] - target[:3, 3]
+        horizontal = float(np.hypot(offset[0], offset[1]))
         if _tilt_deg(obj) > MAX_TILT_DEG or _tilt_deg(target) > MAX_TILT_DEG:
             return TaskStatus(NOT_SET_DOWN, f"{task.obj} or {task.target} is tipped over")
         if horizontal > 0.015:
@@ -178,7 +174,7 @@ def check_task(task: Task, state: SceneState) -> TaskStatus:
             return TaskStatus(NOT_SET_DOWN,
                               f"{task.obj}'s bottom is {offset[2] * 100:.1f} cm above {task.target}'s bottom")
     elif task.kind == "block_in_basket":
-        local = np.linalg.inv(target) @ np.append(_cube_centre(obj), 1.0)
+        local = np.linalg.inv(target) @ np.append(block_centre(obj), 1.0)
         inner = BASKET_HALF - BASKET_WALL
         if max(abs(local[0]), abs(local[1])) > inner or not 0.0 < local[2] < BASKET_HEIGHT:
             return TaskStatus(NOT_AT_TARGET, f"{task.obj} is not inside {task.target}")

@@ -3,7 +3,6 @@ stack on stderr (also when the hang holds the GIL); a teardown that finishes lea
 
 from __future__ import annotations
 
-import subprocess
 import sys
 import textwrap
 import time

@@ -57,6 +57,12 @@ def _rgba(spec: ObjectSpec, lighten: float = 0.0) -> str:
     return fmt(rgba)
 
 
+def block_centre(t_block: np.ndarray) -> np.ndarray:
+    """A block's centre from its pose: its frame sits at the centre of the face it was made standing on (the body's
+    bottom), so the centre is half a side along the block's own z axis, whichever way the block now lies."""
+    return t_block[:3, 3] + t_block[:3, 2] * (BLOCK_SIZE / 2)
+
+
 def block(color: str) -> ObjectSpec:
     return ObjectSpec(f"{color}_block", "block", color, BLOCK_SIZE / math.sqrt(2.0), BLOCK_SIZE)
 
