@@ -31,7 +31,9 @@ import argparse
 import logging
 import sys
 from pathlib import Path
+from typing import NoReturn
 
+from policy.distributed import launch
 from policy.distributed.launch import RankFailure
 from policy.small_backbone import SmallPolicyConfig, build_small_policy, load_small_policy
 from policy.train import TrainConfig, train
@@ -212,5 +214,16 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def run() -> NoReturn:
+    """The cogact-train command and `python -m policy.train_cli`: main(), then the process ends with its code.
+
+    A torchrun worker ends with launch.end_worker (no interpreter finalization; policy/distributed/launch.py says
+    why); any other process exits normally."""
+    code = main()
+    if launch.launched_by_torchrun():
+        launch.end_worker(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

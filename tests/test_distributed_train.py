@@ -24,6 +24,7 @@ import torch
 
 from policy.distributed.activation_checkpointing import checkpoint_layers, decoder_layers
 from policy.distributed.engine import KILL_ENV
+from policy.distributed.launch import TORCHRUN_VARS
 from policy.distributed.lora import LoRALinear, apply_lora, lora_scales, merge_lora_state_dict
 from policy.distributed.resume import STATE_FILE, find_checkpoint
 from policy.distributed.sampler import GlobalBatchSampler, micro_seed
@@ -315,3 +316,28 @@ def test_the_cli_refuses_lora_without_a_full_model(small_data, tmp_path, capsys)
     rc = main(["--episodes", str(small_data / "episodes"), "--output", str(tmp_path / "x"), "--small-model",
                str(small_data / "small_policy.pt"), "--lora-rank", "4", "--steps", "1", "--no-progress"])
     assert rc == 2 and "lora_rank needs a CogACT model" in capsys.readouterr().err
+
+
+_ENDING = """
+import atexit, sys
+from policy import train_cli
+train_cli.main = lambda: 3  # the run's result; what is checked is how the process ends after it
+atexit.register(lambda: print("finalized", flush=True))
+print("written", end="")
+sys.stderr.write("logged")
+train_cli.run()
+"""
+
+
+@pytest.mark.parametrize("under_torchrun", [True, False])
+def test_a_torchrun_worker_ends_with_its_code_and_output_but_without_finalization(under_torchrun):
+    env = {k: v for k, v in os.environ.items() if k not in TORCHRUN_VARS}
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
+    if under_torchrun:
+        env.update(RANK="1", WORLD_SIZE="2", LOCAL_RANK="1", MASTER_ADDR="127.0.0.1", MASTER_PORT="1")
+    done = child_process.run([sys.executable, "-c", _ENDING], timeout=120, capture_output=True, text=True,
+                             cwd=str(ROOT), env=env)
+    assert done.returncode == 3, done.stderr[-2000:]
+    assert done.stderr.endswith("logged")
+    # a worker skips the interpreter's finalization (and so atexit); any other process exits as usual
+    assert done.stdout == ("written" if under_torchrun else "writtenfinalized\n")

@@ -12,6 +12,13 @@ store (no port, no network), so DDP / FSDP and the checkpoint code run the same 
 Workers die with their launcher: torchrun starts each worker in a session of its own, so a torchrun that is killed
 outright (SIGKILL) would leave its workers blocked in a collective forever; `init_distributed` arms the parent-death
 signal (prctl PR_SET_PDEATHSIG) in a worker, so the kernel kills it when its launcher goes.
+
+Workers end without the interpreter's finalization (`end_worker`): after FSDP2 has run, destroy_process_group() does
+not free the gloo group (DTensor's module-level caches of sharding plans and mesh topology keep the DeviceMesh, and
+through it the group, alive), so its C++ threads (pt_gloo_runloop x2, gloo_tcp_loop) would be torn down while
+Python finalizes its modules. Once, in CI, a rank aborted there ("terminate called without an active exception",
+SIGABRT) after a complete run, and torchrun failed the job. By then the outputs are written and closed, so the worker
+flushes its streams and leaves with os._exit.
 """
 
 from __future__ import annotations
@@ -19,9 +26,12 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import datetime
+import logging
 import os
 import signal
+import sys
 from dataclasses import dataclass
+from typing import NoReturn
 
 import torch
 import torch.distributed as dist
@@ -102,6 +112,20 @@ def init_distributed(requested_device: str = "cpu", timeout_s: float = DEFAULT_T
 def shutdown(env: DistEnv | None) -> None:
     if env is not None and env.owns_group and dist.is_initialized():
         dist.destroy_process_group()
+
+
+def end_worker(code: int) -> NoReturn:
+    """Leave a torchrun worker with `code` once its work is done: flush the logs and streams, then os._exit.
+
+    Skips the interpreter's finalization, where a gloo group that outlived destroy_process_group() would be torn
+    down (see the module's docstring). Only for the end of a worker: atexit handlers do not run."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing more can be said on it
+            pass
+    os._exit(code)
 
 
 def barrier(env: DistEnv) -> None:
