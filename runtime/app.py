@@ -160,14 +160,22 @@ def make_policy_client(loaded: LoadedConfig, cfg: RobotConfig, zenoh_session, si
     raise LaunchError(f"unknown policy.source {pol.source!r}")
 
 
+_PRECISION_NOTES_SAID: set[str] = set()
+
+
 def _apply_precision(model, precision: str) -> None:
-    """policy.precision: fp32 leaves the model as loaded; bf16 / auto as policy/inference_precision.py says."""
+    """policy.precision: fp32 leaves the model as loaded; bf16 / auto as policy/inference_precision.py says.
+
+    The note goes to stderr once per process: a cogact-eval worker builds a policy for each attempt and would repeat
+    the same line a hundred times."""
     if precision == "fp32":
         return
     from policy.inference_precision import apply_inference_precision  # torch: only for an in-process model
 
-    note = apply_inference_precision(model, precision)
-    print(f"policy.precision {precision}: {note}", file=sys.stderr, flush=True)
+    line = f"policy.precision {precision}: {apply_inference_precision(model, precision)}"
+    if line not in _PRECISION_NOTES_SAID:
+        _PRECISION_NOTES_SAID.add(line)
+        print(line, file=sys.stderr, flush=True)
 
 
 def sim_task_checker(zenoh_session, sim) -> Callable[[], tuple[bool, str]]:

@@ -117,6 +117,23 @@ def test_the_yaml_key_reaches_an_in_process_model_and_a_bad_value_is_named(tmp_p
         load_robot_config(str(bad))
 
 
+def test_the_precision_note_is_said_once_per_process_for_every_policy_built(tmp_path, capsys, monkeypatch):
+    import runtime.app as app  # its record of the notes said, emptied for this test
+
+    monkeypatch.setattr(app, "_PRECISION_NOTES_SAID", set())
+    path = save_small_policy(build_small_policy(seed=0, config=SMALL), tmp_path / "small.pt")
+    loaded = load_robot_config("realman_sim")
+    pol = loaded.config.policy.model_copy(update={"source": "small_model", "checkpoint": str(path),
+                                                  "precision": "bf16"})
+    for _ in range(3):  # as a cogact-eval worker does, one policy per attempt
+        client = make_policy_client(loaded, loaded.config.model_copy(update={"policy": pol}), None, None, None)
+        try:
+            assert client.policy.action_model.compute_dtype == torch.bfloat16  # applied every time
+        finally:
+            client.close()
+    assert capsys.readouterr().err.count("policy.precision bf16: bf16") == 1
+
+
 def test_cogact_serve_refuses_precision_for_the_scripted_expert(capsys):
     assert serve_main(["--scripted", "franka_sim", "--precision", "bf16"]) == 2
     assert "--precision" in capsys.readouterr().err
