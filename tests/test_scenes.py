@@ -29,7 +29,7 @@ from sim_mocks.scenes import (  # noqa: E402
     sample_layout,
 )
 from sim_mocks.scenes.frames import pose  # noqa: E402
-from sim_mocks.scenes.objects import BLOCK_SIZE, CUP_HEIGHT, GAP, PLATE_THICKNESS  # noqa: E402
+from sim_mocks.scenes.objects import BLOCK_SIZE, CUP_HEIGHT, GAP, PLATE_THICKNESS, block_centre  # noqa: E402
 from sim_mocks.tasks import (DONE, NOT_AT_TARGET, NOT_SET_DOWN, STILL_HELD, TaskChecker,  # noqa: E402
                              UnknownTaskError, parse_instruction)
 from sim_mocks.world import SimWorld  # noqa: E402
@@ -261,7 +261,7 @@ def grasp_orientation(world: SimWorld, t_obj: np.ndarray) -> np.ndarray:
 def pick(world: SimWorld, name: str, lift: float = 0.15) -> np.ndarray:
     kin = ArmKinematics.from_model(world.arm.name)
     t_obj = world.object_poses()[name]
-    centre = t_obj[:3, 3] + t_obj[:3, 2] * BLOCK_SIZE / 2
+    centre = block_centre(t_obj)
     r = grasp_orientation(world, t_obj)
     world.set_gripper(1.0)
     drive_tcp(world, kin, centre + [0, 0, 0.12], r, 1.5)
@@ -281,7 +281,7 @@ def test_scripted_grasp_lifts_a_block(world: SimWorld) -> None:
     assert all(world.contacts_between(f, "red_block") > 0 for f in world.finger_bodies)
     # the fingers stopped on the block: the opening equals the block width
     assert world.gripper_width() == pytest.approx(BLOCK_SIZE, abs=2e-3)
-    assert np.linalg.norm(after[:3, 3] + after[:3, 2] * BLOCK_SIZE / 2 - world.tcp_pose()[:3, 3]) < 0.01
+    assert np.linalg.norm(block_centre(after) - world.tcp_pose()[:3, 3]) < 0.01
 
 
 # ----------------------------------------------------------------------------------------------------------- tasks
