@@ -36,6 +36,11 @@ policy:
   source: small_model
   checkpoint: ../../policy/weights/cogact_small_sim.pt
   threads: 1                # the model's torch threads: the loop and the simulator share 2 cores
+  # bf16 where the CPU computes it natively (AMX / AVX512-BF16; fp32 elsewhere): on the 54 paired held-out attempts
+  # of policy/weights/README.md ("realman_sim in bf16") it completes as many as fp32 (43 against 42; 40 by both, 3
+  # and 2 by one only), one simulated-time episode runs at 2.6-2.8x real time instead of 2.0x, and in real time the
+  # policy's round trip is 71 ms instead of 119
+  precision: auto
   instruction: put the red block on the blue plate
   action_frame: camera
   rotation: rpy

@@ -3,6 +3,8 @@ its refresh when the weights change, and how the YAML and cogact-serve reach it.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -109,8 +111,9 @@ def test_the_yaml_key_reaches_an_in_process_model_and_a_bad_value_is_named(tmp_p
             assert client.policy.action_model.compute_dtype == dtype and client.policy.backbone_dtype == dtype
         finally:
             client.close()
-    text = (load_robot_config("realman_sim").path.read_text()
-            .replace("policy:\n", "policy:\n  precision: half\n", 1))
+    yaml_text = load_robot_config("realman_sim").path.read_text()
+    text, replaced = re.subn(r"^  precision: .*$", "  precision: half", yaml_text, count=1, flags=re.M)
+    assert replaced == 1  # the profile names its precision (auto)
     bad = tmp_path / "bad.yaml"
     bad.write_text(text)
     with pytest.raises(Exception, match="precision"):

@@ -66,7 +66,8 @@ def test_the_ensemble_kind_is_switched_per_run():
 
 def test_the_inference_precision_is_switched_per_run():
     assert SimTimeRun(SimTimeOptions(robot="realman_sim", precision="bf16")).cfg.policy.precision == "bf16"
-    assert SimTimeRun(SimTimeOptions(robot="realman_sim")).cfg.policy.precision == "fp32"  # the YAML's
+    assert SimTimeRun(SimTimeOptions(robot="realman_sim", precision="fp32")).cfg.policy.precision == "fp32"
+    assert SimTimeRun(SimTimeOptions(robot="realman_sim")).cfg.policy.precision == "auto"  # the YAML's
     with pytest.raises(LaunchError, match="'half'"):
         SimTimeRun(SimTimeOptions(robot="realman_sim", precision="half"))
 
